@@ -1,0 +1,57 @@
+"""`p2p-mjx` command line: one subcommand per job; each module registers its own arguments.
+
+Errors the user can fix (bad files, bad config keys, bad policies) end with one line `error: ...`
+and exit code 2; anything else is a bug and keeps its traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand -> module with `add_arguments(parser)` and `run(args)`
+COMMANDS = {
+    "train": ("p2p_mjx.train_cli", "train a policy with PPO (gin-configured, resumable)"),
+    "export": ("p2p_mjx.export", "export a run's actor to a standalone .npz policy"),
+    "plot": ("p2p_mjx.plotting", "plot a run's learning curves to PNG"),
+    "bench": ("p2p_mjx.bench", "throughput benchmarks (env stepping)"),
+}
+
+
+class UserError(Exception):
+    """An error caused by the user's input; printed as one line."""
+
+
+def _user_errors():
+    from p2p_mjx.config import ConfigError
+    errs = [UserError, ConfigError, FileNotFoundError]
+    try:
+        from p2p_mjx.policy_np import PolicyFormatError
+        errs.append(PolicyFormatError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="p2p-mjx", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, (mod, help_) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_)
+        sp.set_defaults(_module=mod)
+        importlib.import_module(mod).add_arguments(sp)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        rc = importlib.import_module(args._module).run(args)
+    except _user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

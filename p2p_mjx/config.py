@@ -1,0 +1,295 @@
+"""Configs are data: frozen dataclasses whose defaults are REFERENCE.md's stage-1 values.
+
+Gin files under experiments/configs/ override fields (`RewardWeights.position = 5.0`); `load_gin`
+parses them and turns gin's and our own validation errors into one message naming the file and field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import pathlib
+import typing
+
+import gin
+
+
+class ConfigError(ValueError):
+    """A bad config file or field; the message names the file and the field."""
+
+
+def _check_types(obj) -> None:
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        v, t = getattr(obj, f.name), hints[f.name]
+        origin = typing.get_origin(t)
+        ok = True
+        if t is float:
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if ok:
+                object.__setattr__(obj, f.name, float(v))
+        elif t is int:
+            ok = isinstance(v, int) and not isinstance(v, bool)
+        elif t is bool:
+            ok = isinstance(v, bool)
+        elif t is str:
+            ok = isinstance(v, str)
+        elif origin is tuple:
+            ok = isinstance(v, (tuple, list)) and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            if ok:
+                object.__setattr__(obj, f.name, tuple(float(x) if typing.get_args(t)[0] is float else x for x in v))
+        elif dataclasses.is_dataclass(t):
+            ok = isinstance(v, t)
+        if not ok:
+            raise ConfigError(f"{type(obj).__name__}.{f.name}: expected {getattr(t, '__name__', t)}, "
+                              f"got {type(v).__name__} {v!r}")
+
+
+class _Validated:
+    def __post_init__(self):
+        _check_types(self)
+        self.validate()
+
+    def validate(self) -> None:  # subclasses add range checks
+        pass
+
+
+def _range(name, lo_hi):
+    lo, hi = lo_hi
+    if not lo <= hi:
+        raise ConfigError(f"{name}: expected (low, high) with low <= high, got {lo_hi}")
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class CommandConfig(_Validated):
+    """Displacement-command sampler and clocks (REFERENCE.md §1-2)."""
+    vx_range: tuple[float, float] = (-0.4, 0.6)
+    vy_range: tuple[float, float] = (-0.4, 0.4)
+    wz_range: tuple[float, float] = (-0.6, 0.6)
+    duration_range: tuple[float, float] = (0.45, 4.05)  # rounded to the nearest multiple of gait_period
+    gait_period: float = 0.9
+    standing_prob: float = 0.2  # reference code; the paper's text reads as 0.8
+    obs_scale: tuple[float, float, float] = (2.0, 2.0, 0.2)
+    standing_threshold: float = 1e-3
+    first_leg_threshold: float = -0.01
+    swing_height: float = 0.10
+    double_support_band: float = 0.01
+    pos_correction_clip: float = 0.4
+    yaw_correction_gain: float = 1.0
+    yaw_rate_clip: float = 2.0
+    target_lowpass: float = 0.55  # v_f <- a v_f + (1 - a) v_des
+
+    def validate(self):
+        for n in ("vx_range", "vy_range", "wz_range", "duration_range"):
+            _range(f"CommandConfig.{n}", getattr(self, n))
+        if not 0.0 <= self.standing_prob <= 1.0:
+            raise ConfigError(f"CommandConfig.standing_prob: expected a probability, got {self.standing_prob}")
+        if self.gait_period <= 0 or self.duration_range[1] < self.gait_period / 2:
+            raise ConfigError("CommandConfig.duration_range: must allow at least one gait period")
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class NoiseConfig(_Validated):
+    """Observation and action noise (REFERENCE.md §5-6). Observation std = scale x level."""
+    enabled: bool = True
+    level: float = 0.5
+    q: float = 0.03
+    dq: float = 0.01  # on the scaled 0.05*dq
+    omega: float = 0.03  # on the scaled 0.2*omega
+    roll_pitch: float = 0.015
+    foot_pos: float = 0.01
+    foot_angle: float = 0.01
+    ankle_factor: float = 3.0
+    action_noise: float = 0.02  # a_n = a * (1 + U(0,1) * action_noise)
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class RandomizationConfig(_Validated):
+    """Per-robot domain randomization (REFERENCE.md §8), sampled at every reset."""
+    enabled: bool = True
+    kp_scale: tuple[float, float] = (0.9, 1.1)
+    kd_scale: tuple[float, float] = (0.9, 1.1)
+    base_mass_add: tuple[float, float] = (0.0, 5.0)
+    link_mass_scale: tuple[float, float] = (1.0, 1.0)
+    joint_friction_scale: tuple[float, float] = (0.1, 2.0)
+    ground_friction: tuple[float, float] = (0.1, 3.0)
+    base_com_offset: float = 0.025  # each axis U[-x, x] m
+    pd_delay_max: int = 20  # physics steps, U{0..max}
+    foot_force: float = 1.5  # U(-x, x) N per axis on each foot, every physics step
+    push_velocity: float = 0.0  # base xy velocity += U(-x, x) m/s ...
+    push_interval_s: float = 6.0  # ... every this many seconds (0 velocity = off)
+
+    def validate(self):
+        for n in ("kp_scale", "kd_scale", "base_mass_add", "link_mass_scale", "joint_friction_scale",
+                  "ground_friction"):
+            _range(f"RandomizationConfig.{n}", getattr(self, n))
+        if self.pd_delay_max < 0:
+            raise ConfigError("RandomizationConfig.pd_delay_max: expected >= 0")
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class RewardWeights(_Validated):
+    """Reward coefficients w_i of REFERENCE.md §7 (stage-1 values). Total = dt * sum w_i r_i, >= 0."""
+    position: float = 4.0
+    velocity: float = 6.0
+    heading: float = 5.0
+    yaw_rate: float = 5.0
+    stop: float = 5.0
+    contact_pattern: float = 3.0
+    swing_height: float = 10.0
+    swing_vz: float = 3.0
+    swing_vxy: float = 1.5
+    vleg_symmetry: float = 55.0
+    vleg_progress: float = 1.2
+    foot_flat: float = 2.5
+    foot_slip: float = -0.1
+    contact_force: float = -0.005
+    touchdown_speed: float = 0.0
+    upright: float = 3.0
+    flat_base: float = -6.0
+    base_rate: float = -2.0
+    base_height: float = 4.0
+    base_acc: float = 0.2
+    hip_default: float = 4.0
+    action_rate: float = -0.2
+    action_size: float = -0.02
+    action_filter: float = -4.0
+    ankle_torque: float = -0.15
+    torque: float = -5e-7
+    joint_speed: float = -5e-4
+    joint_power: float = -2.5e-6
+    joint_acc: float = -3e-8
+    base_collision: float = -1.0
+
+    def as_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class EnvConfig(_Validated):
+    """Timing, action/PD and termination (REFERENCE.md §1, §5, §8) plus the nested configs."""
+    physics_dt: float = 0.002
+    substeps: int = 5
+    episode_length_s: float = 25.0
+    action_clip: float = 18.0
+    action_scale: float = 0.25
+    pd_target_lowpass: float = 0.9  # q_used <- a q_used + (1 - a) q_cmd, every physics step
+    reset_height_offset: float = 0.04
+    contact_force_threshold: float = 5.0
+    # Termination: a non-foot body touching the ground is detected geometrically (no such body has a
+    # collision geom): base below min_base_height, or tilted past max_tilt, or any FALL_BODIES origin
+    # below fall_body_height. Each of these precedes such a contact.
+    min_base_height: float = 0.6
+    max_tilt: float = 1.0  # rad between the base z-axis and the world z-axis
+    fall_body_height: float = 0.12
+    nominal_height: float = 1.11
+    commands: CommandConfig = dataclasses.field(default_factory=lambda: CommandConfig())
+    noise: NoiseConfig = dataclasses.field(default_factory=lambda: NoiseConfig())
+    randomization: RandomizationConfig = dataclasses.field(default_factory=lambda: RandomizationConfig())
+    rewards: RewardWeights = dataclasses.field(default_factory=lambda: RewardWeights())
+
+    @property
+    def dt(self) -> float:
+        return self.physics_dt * self.substeps
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_length_s / self.dt))
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class PPOConfig(_Validated):
+    """Asymmetric PPO (REFERENCE.md §9 values where they are given; see docs for what we changed)."""
+    num_envs: int = 4096
+    unroll_length: int = 40
+    num_minibatches: int = 4
+    num_epochs: int = 5
+    num_updates: int = 8000
+    policy_hidden: tuple[int, ...] = (512, 256, 128)
+    value_hidden: tuple[int, ...] = (512, 256, 128)
+    init_action_std: float = 1.0
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    entropy_coef: float = 0.01
+    value_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    learning_rate: float = 1e-4
+    desired_kl: float = 0.01  # adaptive-KL learning rate (RSL-RL schedule); 0 = fixed rate
+    min_lr: float = 1e-5
+    max_lr: float = 1e-2
+    normalize_observations: bool = True
+    seed: int = 0
+    checkpoint_every: int = 100  # updates
+    log_every: int = 10
+
+    def validate(self):
+        if self.num_envs <= 0 or self.unroll_length <= 0 or self.num_minibatches <= 0:
+            raise ConfigError("PPOConfig: num_envs, unroll_length and num_minibatches must be > 0")
+        if (self.num_envs * self.unroll_length) % self.num_minibatches:
+            raise ConfigError("PPOConfig.num_minibatches: must divide num_envs * unroll_length")
+
+
+def to_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def config_hash(*cfgs) -> str:
+    blob = json.dumps([to_dict(c) for c in cfgs], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def from_dict(cls, d: dict):
+    """Rebuild a (nested) config dataclass from `to_dict` output, e.g. a saved resolved config."""
+    hints = typing.get_type_hints(cls)
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        v = d[f.name]
+        t = hints[f.name]
+        if dataclasses.is_dataclass(t):
+            v = from_dict(t, v)
+        elif typing.get_origin(t) is tuple:
+            v = tuple(v)
+        kw[f.name] = v
+    unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise ConfigError(f"{cls.__name__}: unknown fields {sorted(unknown)}")
+    return cls(**kw)
+
+
+def load_gin(files=(), params=()) -> tuple[EnvConfig, PPOConfig]:
+    """Parse gin files and `K=V` bindings, then build the configs; errors name the file and field."""
+    gin.clear_config()
+    for f in files:
+        p = pathlib.Path(f)
+        if not p.is_file():
+            raise ConfigError(f"{f}: gin file not found")
+        try:
+            gin.parse_config_file(str(p))
+        except Exception as e:  # gin raises ValueError/KeyError/SyntaxError kinds
+            raise ConfigError(f"{f}: {_gin_message(e)}") from None
+    for b in params:
+        try:
+            gin.parse_config(b)
+        except Exception as e:
+            raise ConfigError(f"--gin_param {b!r}: {_gin_message(e)}") from None
+    where = ", ".join(map(str, files)) or "defaults"
+    try:
+        return EnvConfig(), PPOConfig()
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+    except TypeError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def _gin_message(e: Exception) -> str:
+    return " ".join(str(e).split())
