@@ -18,8 +18,7 @@ COMMANDS = {
 }
 
 
-class UserError(Exception):
-    """An error caused by the user's input; printed as one line."""
+from p2p_mjx.errors import UserError  # noqa: E402  (re-exported: `from p2p_mjx.cli import UserError`)
 
 
 def _user_errors():
@@ -33,18 +32,21 @@ def _user_errors():
     return tuple(errs)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The full parser; only `command`'s module is imported (the others pull in JAX for nothing)."""
     p = argparse.ArgumentParser(prog="p2p-mjx", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     for name, (mod, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_)
         sp.set_defaults(_module=mod)
-        importlib.import_module(mod).add_arguments(sp)
+        if name == command:
+            importlib.import_module(mod).add_arguments(sp)
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         rc = importlib.import_module(args._module).run(args)
     except _user_errors() as e:

@@ -189,6 +189,9 @@ class EnvConfig(_Validated):
     max_tilt: float = 1.0  # rad between the base z-axis and the world z-axis
     fall_body_height: float = 0.12
     nominal_height: float = 1.11
+    # Solver overrides of robot_xml's <option> (0 = keep the XML's): benchmarked in docs/BENCHMARKS.md
+    solver_iterations: int = 0
+    ls_iterations: int = 0
     commands: CommandConfig = dataclasses.field(default_factory=lambda: CommandConfig())
     noise: NoiseConfig = dataclasses.field(default_factory=lambda: NoiseConfig())
     randomization: RandomizationConfig = dataclasses.field(default_factory=lambda: RandomizationConfig())
@@ -285,10 +288,8 @@ def load_gin(files=(), params=()) -> tuple[EnvConfig, PPOConfig]:
     where = ", ".join(map(str, files)) or "defaults"
     try:
         return EnvConfig(), PPOConfig()
-    except ConfigError as e:
-        raise ConfigError(f"{where}: {e}") from None
-    except TypeError as e:
-        raise ConfigError(f"{where}: {e}") from None
+    except (ConfigError, TypeError) as e:  # gin appends "In call to configurable ..." lines
+        raise ConfigError(f"{where}: {str(e).splitlines()[0]}") from None
 
 
 def _gin_message(e: Exception) -> str:

@@ -75,6 +75,10 @@ class P2PEnv:
         self.cfg = cfg
         self.spec = robot_spec()
         self.mj_model = load_model()
+        if cfg.solver_iterations:
+            self.mj_model.opt.iterations = cfg.solver_iterations
+        if cfg.ls_iterations:
+            self.mj_model.opt.ls_iterations = cfg.ls_iterations
         self.mx = mjx.put_model(self.mj_model)
         self.script_len = script_len
         s = self.spec
