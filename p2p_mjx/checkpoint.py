@@ -73,10 +73,16 @@ class Checkpointer:
     def latest_step(self) -> int | None:
         return self._mngr.latest_step()
 
+    def all_steps(self) -> list[int]:
+        return sorted(self._mngr.all_steps())
+
     def save(self, step: int, tree, meta: dict) -> None:
         ocp = _ocp()
         flat, _ = jax.tree_util.tree_flatten_with_path(tree)
         arrays = {f"a{i:05d}": _to_numpy(x) for i, (_, x) in enumerate(flat)}
+        # orbax refuses zero-size arrays (MJX data has some); their shape is all there is to restore,
+        # and the template has it
+        arrays = {k: v for k, v in arrays.items() if v.size}
         meta = {**meta, "paths": [jax.tree_util.keystr(p) for p, _ in flat]}
         self._mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(arrays),
                                                       meta=ocp.args.JsonSave(meta)), force=True)
@@ -103,7 +109,7 @@ class Checkpointer:
             state = self._mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore())).state
         except Exception as e:
             raise UserError(f"{self.dir / str(step)}: corrupt or unreadable checkpoint ({_first_line(e)})") from None
-        saved = {p: state.get(f"a{i:05d}") for i, p in enumerate(meta.get("paths", []))}
+        saved = {p: state.get(f"a{i:05d}") for i, p in enumerate(meta.get("paths", []))}  # None: empty
         flat, treedef = jax.tree_util.tree_flatten_with_path(template)
         out = []
         for path, leaf in flat:
@@ -112,6 +118,9 @@ class Checkpointer:
                 out.append(leaf)
                 continue
             want = _to_numpy(leaf)
+            if want.size == 0 and k in saved:
+                out.append(leaf)
+                continue
             got = saved.get(k)
             if got is None or got.shape != want.shape or got.dtype != want.dtype:
                 found = "missing" if got is None else f"{got.dtype}{list(got.shape)}"

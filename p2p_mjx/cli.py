@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # subcommand -> module with `add_arguments(parser)` and `run(args)`
@@ -14,7 +15,10 @@ COMMANDS = {
     "train": ("p2p_mjx.train_cli", "train a policy with PPO (gin-configured, resumable)"),
     "export": ("p2p_mjx.export", "export a run's actor to a standalone .npz policy"),
     "plot": ("p2p_mjx.plotting", "plot a run's learning curves to PNG"),
+    "eval": ("p2p_mjx.eval_cli", "evaluate a policy with the paper's protocols (MJX)"),
     "bench": ("p2p_mjx.bench", "throughput benchmarks (env stepping)"),
+    "sim2sim": ("p2p_mjx.sim2sim", "CPU MuJoCo 1 kHz rollout of a .npz policy on a command script (no JAX)"),
+    "demo": ("p2p_mjx.demo", "the default policy walking a built-in script in CPU MuJoCo"),
 }
 
 
@@ -44,8 +48,18 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return p
 
 
+# CPU-rollout commands: one BLAS thread (set before numpy loads). The policy MLP's matrix-vector
+# products are tiny; OpenBLAS's thread pool makes them 10-50x slower on a busy machine.
+_SINGLE_THREAD = ("sim2sim", "demo")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in _SINGLE_THREAD:
+        for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(v, "1")
+        if "--video" in argv:  # offscreen GL: MuJoCo reads MUJOCO_GL when it first renders
+            os.environ.setdefault("MUJOCO_GL", "egl")
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         rc = importlib.import_module(args._module).run(args)

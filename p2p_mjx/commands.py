@@ -3,17 +3,17 @@
 Clocks are integer step counters, so the command shift happens exactly when tau = k_timer / N reaches 1
 (N = T_c / dt steps) instead of whenever accumulated float increments cross 1. phi, phi_g and tau are
 derived from them. The target math (`processed_targets`) is written against an array namespace so the
-deploy controller runs the same equations in numpy.
+deploy controller runs the same equations in numpy: the array-namespace parts live in
+`command_math` (no JAX import) and are re-exported here with jax.numpy as the default.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
+from p2p_mjx import command_math
 from p2p_mjx.config import CommandConfig
-from p2p_mjx.geometry import rot_z
 
 
 @struct.dataclass
@@ -66,7 +66,7 @@ def clocks(cmd: CommandState, cfg: CommandConfig, dt: float):
 
 
 def is_standing(xi, cfg: CommandConfig, xp=jnp):
-    return xp.linalg.norm(xi, axis=-1) < cfg.standing_threshold
+    return command_math.is_standing(xi, cfg, xp)
 
 
 def sample_command(key, cfg: CommandConfig):
@@ -127,32 +127,10 @@ def initial_command(key, xy, yaw, cfg: CommandConfig, script_len: int = 1) -> Co
 
 def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg: CommandConfig, dt: float,
                       xp=jnp):
-    """§4 targets. Returns (p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing).
-
-    The moving targets look one step ahead (phi + dphi, dphi = dt / T0): they are where the robot
-    should be after the action taken on this observation.
-    """
-    standing = xp.linalg.norm(xi0) < cfg.standing_threshold
-    moving = 1.0 - xp.asarray(standing, dtype=xp.float32)
-    d_w = (rot_z(start_yaw, xp) @ xp.stack([xi0[0], xi0[1], 0.0 * xi0[0]]))[:2] * moving
-    ph = phi + dt / T0
-    p_hat = start_xy + d_w * ph
-    p_end = start_xy + d_w
-    c = cfg.pos_correction_clip
-    v_des = (d_w / T0 + xp.clip(p_hat - xy, -c, c)) * moving
-    a = cfg.target_lowpass
-    v_f_new = a * v_f + (1 - a) * v_des
-    th0 = xi0[2] * moving
-    th_hat = start_yaw + th0 * ph
-    th_end = start_yaw + th0
-    w_des = xp.clip(th0 / T0 + cfg.yaw_correction_gain * (th_hat - yaw), -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
-    w_f_new = a * w_f + (1 - a) * w_des
-    return p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing
+    """§4 targets (see command_math.processed_targets, JAX-free so numpy code can call it too)."""
+    return command_math.processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg, dt, xp)
 
 
 def command_obs(phi, phi_g, xi0, xi1, cfg: CommandConfig, xp=jnp):
-    """u = [sin 2pi phi, cos 2pi phi, sin 2pi phi_g, cos 2pi phi_g, s xi0, s xi1] (10,)."""
-    s = xp.asarray(cfg.obs_scale, dtype=xp.float32)
-    two_pi = 2 * np.pi
-    clk = xp.stack([xp.sin(two_pi * phi), xp.cos(two_pi * phi), xp.sin(two_pi * phi_g), xp.cos(two_pi * phi_g)])
-    return xp.concatenate([clk, s * xi0, s * xi1]).astype(xp.float32)
+    """u (10,) (see command_math.command_obs)."""
+    return command_math.command_obs(phi, phi_g, xi0, xi1, cfg, xp)

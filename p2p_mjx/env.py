@@ -159,6 +159,10 @@ class P2PEnv:
         q_cmd = self.q_default + cfg.action_scale * a_n
         data = self._push(state, k_push)
         data, ctrl, force_hist = self._physics(data, state.ctrl, state.params, q_cmd, k_frc, state.gait.force_hist)
+        # mjx.step leaves xpos/xmat/xanchor/cdof at the qpos *before* its integration: recompute them
+        # for the new qpos so observations (foot postures) and rewards read one consistent state, as
+        # forward kinematics of the encoders does on the robot (tests/test_deploy.py pins this)
+        data = mjx.com_pos(self.mx, mjx.kinematics(self.mx, data))
         ctrl = ctrl.replace(action=a, action_prev=state.ctrl.action)
 
         yaw_meas = rpy_of_mat(quat_to_mat(data.qpos[3:7], jnp), jnp)[2]

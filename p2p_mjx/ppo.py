@@ -34,7 +34,9 @@ and a stack of weight pytrees can be vmapped later.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
+import weakref
 from typing import Any
 
 import flax.struct
@@ -55,6 +57,23 @@ from p2p_mjx.config import ConfigError, PPOConfig
 AXIS = "d"
 POLICY_OBS, VALUE_OBS = "state", "privileged_state"
 DISTRIBUTION = "normal"  # see the module docstring; export.py writes it into the .npz
+# Floor of the normalizer's std (Brax's default 1e-6). An observation entry that was constant so far
+# (history frames still zero-filled during the first short unrolls, a flag never set yet) would get
+# std 1e-6 and blow up to ~1e5 once it moves, sending the KL to ~1e5 and the learning rate to min_lr.
+# 1e-2 is RSL-RL's normalizer epsilon. The exported std includes the floor, so export stays exact.
+NORM_STD_MIN = 1e-2
+
+
+# Jitted functions per env object: a resumed or repeated run in the same process (tests, notebooks)
+# reuses them instead of re-tracing MJX (tens of seconds on CPU).
+_JIT_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _cached(env, key, factory):
+    per_env = _JIT_CACHE.setdefault(env, {})
+    if key not in per_env:
+        per_env[key] = factory()
+    return per_env[key]
 
 
 @flax.struct.dataclass
@@ -131,7 +150,8 @@ def init_train_state(env, cfg: PPOConfig, mesh: Mesh, key=None) -> TrainState:
     normalizer = running_statistics.init_state(
         {k: jnp.zeros((n,), jnp.float32) for k, n in env.observation_size.items()})
     robots = NamedSharding(mesh, P(AXIS))
-    env_state = jax.jit(jax.vmap(env.reset), out_shardings=robots)(jax.random.split(k_env, cfg.num_envs))
+    reset = _cached(env, ("reset", mesh), lambda: jax.jit(jax.vmap(env.reset), out_shardings=robots))
+    env_state = reset(jax.random.split(k_env, cfg.num_envs))
     zeros = lambda: jax.device_put(jnp.zeros(cfg.num_envs), robots)  # noqa: E731  (distinct buffers: donated)
     ts = TrainState(params=params, opt_state=make_optimizer(cfg).init(params), normalizer=normalizer,
                     env_state=env_state, ep_return=zeros(), ep_length=zeros(), key=key, update=jnp.int32(0))
@@ -147,6 +167,12 @@ def place(ts: TrainState, mesh: Mesh) -> TrainState:
 
 def make_train_step(env, cfg: PPOConfig, mesh: Mesh):
     """Returns `step(ts, weights) -> (ts, metrics)`, jitted, ts donated; metrics are replicated scalars."""
+    # fields that don't enter the step: runs differing only in them share one compilation
+    step_cfg = dataclasses.replace(cfg, num_updates=0, seed=0, checkpoint_every=1, log_every=1)
+    return _cached(env, ("step", step_cfg, mesh), lambda: _make_train_step(env, step_cfg, mesh))
+
+
+def _make_train_step(env, cfg: PPOConfig, mesh: Mesh):
     n_local = check_batch(cfg, mesh.size)
     nets = make_networks(env.observation_size, env.action_size, cfg)
     dist = nets.parametric_action_distribution
@@ -208,7 +234,8 @@ def make_train_step(env, cfg: PPOConfig, mesh: Mesh):
 
         normalizer = ts.normalizer
         if cfg.normalize_observations:
-            normalizer = running_statistics.update(normalizer, data.observation, pmap_axis_name=AXIS)
+            normalizer = running_statistics.update(normalizer, data.observation, std_min_value=NORM_STD_MIN,
+                                                    pmap_axis_name=AXIS)
 
         def epoch(carry, k):
             k_perm, k_mb = jax.random.split(k)
@@ -234,7 +261,12 @@ def make_train_step(env, cfg: PPOConfig, mesh: Mesh):
                         ep_return=ep_ret, ep_length=ep_len, key=key, update=ts.update + 1)
         return ts, metrics
 
-    step = jax.shard_map(local_step, mesh=mesh, in_specs=(_specs(True), P()), out_specs=(_specs(True), P()))
+    # check_vma=False: MJX's solver is not written for shard_map's replication typing (its lax.cond
+    # branches differ in varying-ness). It also means gradients of the replicated params are the
+    # local ones (no implicit psum), so the explicit pmean above is the whole cross-device reduction;
+    # every P() output is replicated by construction (pmean/psum'd or computed from replicated inputs).
+    step = jax.shard_map(local_step, mesh=mesh, in_specs=(_specs(True), P()), out_specs=(_specs(True), P()),
+                         check_vma=False)
     return jax.jit(step, donate_argnums=0)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import math
 import pathlib
 import time
@@ -27,7 +28,7 @@ from p2p_mjx.config import EnvConfig, PPOConfig, config_hash
 METRICS_CSV = "metrics.csv"
 # what the progress bar shows (when the env reports it)
 _BAR = {"reward/total": "rew", "episode/return": "ep_ret", "err/position": "e_pos", "err/heading": "e_yaw",
-        "lr": "lr"}
+        "err/position_track": "e_pos", "err/heading_track": "e_yaw", "lr": "lr"}
 
 
 class TrainingDiverged(UserError):
@@ -44,6 +45,7 @@ class TrainResult:
     state: ppo.TrainState | None = None
 
 
+@functools.lru_cache(maxsize=2)  # one env object per config: its jitted functions are cached on it
 def make_env(env_cfg: EnvConfig):
     from p2p_mjx.env import P2PEnv  # heavy (MJX model); imported only when a real run starts
     return P2PEnv(env_cfg)
@@ -91,7 +93,7 @@ class _Logs:
             w.writerow(row)
         if self.tb is not None:
             for k, v in row.items():
-                if k not in ("update", "env_steps"):
+                if k not in ("update", "env_steps") and math.isfinite(v):
                     self.tb.add_scalar(k, v, row["env_steps"])
 
     def close(self):

@@ -1,0 +1,57 @@
+"""The command math of REFERENCE.md §2 and §4 that both sides run, written against an array namespace
+`xp` (numpy or jax.numpy) and importing neither JAX nor Flax, so the deploy controller (numpy +
+mujoco only) calls the very functions the MJX env calls. `p2p_mjx.commands` re-exports them with
+`xp=jax.numpy` as the default; the JAX-only parts (CommandState, sampler, shift/advance) stay there.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from p2p_mjx.config import CommandConfig
+from p2p_mjx.geometry import rot_z
+
+
+def steps_of(T, dt) -> int:
+    """Steps of a period of T seconds (>= 1): the integer clock's length, as commands.steps_of."""
+    return max(int(np.round(T / dt)), 1)
+
+
+def gait_steps(cfg: CommandConfig, dt: float) -> int:
+    return int(round(cfg.gait_period / dt))
+
+
+def is_standing(xi, cfg: CommandConfig, xp=np):
+    return xp.linalg.norm(xi, axis=-1) < cfg.standing_threshold
+
+
+def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg: CommandConfig, dt: float,
+                      xp=np):
+    """§4 targets. Returns (p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing).
+
+    The moving targets look one step ahead (phi + dphi, dphi = dt / T0): they are where the robot
+    should be after the action taken on this observation.
+    """
+    standing = xp.linalg.norm(xi0) < cfg.standing_threshold
+    moving = 1.0 - xp.asarray(standing, dtype=xp.float32)
+    d_w = (rot_z(start_yaw, xp) @ xp.stack([xi0[0], xi0[1], 0.0 * xi0[0]]))[:2] * moving
+    ph = phi + dt / T0
+    p_hat = start_xy + d_w * ph
+    p_end = start_xy + d_w
+    c = cfg.pos_correction_clip
+    v_des = (d_w / T0 + xp.clip(p_hat - xy, -c, c)) * moving
+    a = cfg.target_lowpass
+    v_f_new = a * v_f + (1 - a) * v_des
+    th0 = xi0[2] * moving
+    th_hat = start_yaw + th0 * ph
+    th_end = start_yaw + th0
+    w_des = xp.clip(th0 / T0 + cfg.yaw_correction_gain * (th_hat - yaw), -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
+    w_f_new = a * w_f + (1 - a) * w_des
+    return p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing
+
+
+def command_obs(phi, phi_g, xi0, xi1, cfg: CommandConfig, xp=np):
+    """u = [sin 2pi phi, cos 2pi phi, sin 2pi phi_g, cos 2pi phi_g, s xi0, s xi1] (10,)."""
+    s = xp.asarray(cfg.obs_scale, dtype=xp.float32)
+    two_pi = 2 * np.pi
+    clk = xp.stack([xp.sin(two_pi * phi), xp.cos(two_pi * phi), xp.sin(two_pi * phi_g), xp.cos(two_pi * phi_g)])
+    return xp.concatenate([clk, s * xi0, s * xi1]).astype(xp.float32)

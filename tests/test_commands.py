@@ -1,0 +1,171 @@
+"""Commands and clocks (REFERENCE.md §2, §4): shift timing, the sampler's statistics, first leg,
+frozen clocks while standing, processed targets by hand, and scripted commands through the env."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from p2p_mjx import commands, gait
+from p2p_mjx.config import CommandConfig
+
+CFG = CommandConfig()
+DT = 0.01
+
+
+def _cmd(xi0=(0.0, 0.0, 0.0), xi1=(0.5, 0.2, 0.3), T0=1.8, T1=2.7):
+    c = commands.initial_command(jax.random.PRNGKey(0), jnp.zeros(2), jnp.float32(0.0), CFG)
+    return c.replace(xi0=jnp.asarray(xi0, jnp.float32), xi1=jnp.asarray(xi1, jnp.float32),
+                     T0=jnp.float32(T0), T1=jnp.float32(T1))
+
+
+advance = jax.jit(lambda c, k, xy, yaw: commands.advance(c, k, xy, yaw, CFG, DT))
+clocks = jax.jit(lambda c: commands.clocks(c, CFG, DT))
+
+
+@pytest.mark.parametrize("xi0", [(0.3, 0.0, 0.0), (0.0, 0.0, 0.0)])  # moving and standing periods
+def test_shift_exactly_when_timer_reaches_one(xi0):
+    c = _cmd(xi0=xi0, T0=1.8)  # N = round(1.8 / 0.01) = 180 steps
+    key, xy, yaw = jax.random.PRNGKey(1), jnp.array([0.4, -0.2]), jnp.float32(0.7)
+    for k in range(1, 180):
+        c, done = advance(c, key, xy, yaw)
+        assert not bool(done) and int(c.k_timer) == k
+    assert float(clocks(c)[2]) == pytest.approx(179 / 180)
+    c, done = advance(c, key, xy, yaw)  # step 180: tau = 1 -> shift
+    assert bool(done)
+    np.testing.assert_allclose(c.xi0, [0.5, 0.2, 0.3])  # xi1 moved into xi0, T1 into T0
+    assert float(c.T0) == pytest.approx(2.7)
+    assert int(c.k_timer) == 0 and int(c.k_move) == 0
+    np.testing.assert_allclose(c.start_xy, [0.4, -0.2])  # the start pose is the current pose
+    assert float(c.start_yaw) == pytest.approx(0.7)
+    assert np.min(np.abs(float(c.T1) - np.array([0.9, 1.8, 2.7, 3.6]))) < 1e-5  # a fresh sample
+
+
+def test_clocks_freeze_while_standing_and_run_when_moving():
+    key, xy, yaw = jax.random.PRNGKey(1), jnp.zeros(2), jnp.float32(0.0)
+    stand, move = _cmd(xi0=(0.0, 0.0, 0.0), T0=3.6), _cmd(xi0=(0.2, 0.0, 0.0), T0=3.6)
+    for _ in range(120):
+        stand, _ = advance(stand, key, xy, yaw)
+        move, _ = advance(move, key, xy, yaw)
+    phi, phi_g, tau = (float(x) for x in clocks(stand))
+    assert phi == 0.0 and phi_g == 0.0 and tau == pytest.approx(120 / 360)  # the timer still advances
+    phi, phi_g, tau = (float(x) for x in clocks(move))
+    # moving: phi = 120/360, phi_g = (120 mod 90)/90 = 1/3, tau = 1/3
+    assert phi == pytest.approx(1 / 3) and phi_g == pytest.approx(30 / 90) and tau == pytest.approx(1 / 3)
+
+
+@pytest.mark.parametrize("py0,right_first", [(-0.02, True), (-0.01, True), (-0.005, False), (0.0, False),
+                                            (0.3, False)])
+def test_first_leg_follows_sign_of_py0(py0, right_first):
+    c = _cmd(xi0=(0.0, 0.0, 0.0), xi1=(0.2, py0, 0.0), T0=0.9)
+    for _ in range(90):
+        c, _ = advance(c, jax.random.PRNGKey(2), jnp.zeros(2), jnp.float32(0.0))
+    assert bool(c.first_leg) == right_first
+    # a quarter gait period in: s_g = sin(pi/2) = 1 > 0; the swing leg has scheduled stance 0
+    sched = np.asarray(gait.stance_schedule(jnp.float32(0.25), c.first_leg, jnp.bool_(False), 0.01, jnp))
+    np.testing.assert_array_equal(sched, [1, 0] if right_first else [0, 1])
+
+
+def test_sample_command_statistics():
+    n = 40000
+    xi, T = jax.jit(jax.vmap(lambda k: commands.sample_command(k, CFG)))(jax.random.split(jax.random.PRNGKey(3), n))
+    xi, T = np.asarray(xi), np.asarray(T)
+    stand = np.linalg.norm(xi, axis=1) < 1e-3
+    # standing probability 0.2: binomial std sqrt(0.2*0.8/n) = 0.002 -> 4 sigma = 0.008
+    assert abs(stand.mean() - 0.2) < 4 * np.sqrt(0.2 * 0.8 / n)
+    # durations: U[0.45, 4.05]/0.9 = U[0.5, 4.5] rounds to 1..4 -> {0.9, 1.8, 2.7, 3.6}, 1/4 each
+    vals, counts = np.unique(np.round(T, 5), return_counts=True)
+    np.testing.assert_allclose(vals, [0.9, 1.8, 2.7, 3.6])
+    np.testing.assert_allclose(counts / n, 0.25, atol=4 * np.sqrt(0.25 * 0.75 / n))
+    np.testing.assert_allclose(T, np.round(T / 0.9) * 0.9, atol=1e-6)
+    # velocities = displacement / T lie in their ranges; means near the centres (0.1, 0, 0);
+    # uniform std = width / sqrt(12): 0.289, 0.231, 0.346 -> 4 sigma of the mean over m samples
+    v = xi[~stand] / T[~stand, None]
+    lo, hi = np.array([-0.4, -0.4, -0.6]), np.array([0.6, 0.4, 0.6])
+    assert np.all(v >= lo - 1e-6) and np.all(v <= hi + 1e-6)
+    assert np.all(v.min(0) < lo + 0.01) and np.all(v.max(0) > hi - 0.01)  # the whole range is used
+    m = len(v)
+    np.testing.assert_array_less(np.abs(v.mean(0) - (lo + hi) / 2), 4 * (hi - lo) / np.sqrt(12) / np.sqrt(m))
+
+
+def test_standing_prob_configurable():
+    cfg = CommandConfig(standing_prob=0.8)
+    xi, _ = jax.vmap(lambda k: commands.sample_command(k, cfg))(jax.random.split(jax.random.PRNGKey(4), 10000))
+    assert abs((np.linalg.norm(np.asarray(xi), axis=1) < 1e-3).mean() - 0.8) < 4 * np.sqrt(0.16 / 10000)
+
+
+targets = jax.jit(lambda *a: commands.processed_targets(*a, CFG, DT, jnp))
+
+
+def test_processed_targets_hand_case():
+    # start yaw pi/2, xi0 = (1, 0.5, 0.6), T0 = 1.8, phi = 0.5, start (1, 2), robot at (1, 1.5), yaw 1.0
+    out = targets(jnp.array([1.0, 0.5, 0.6]), jnp.float32(1.8), jnp.float32(0.5), jnp.array([1.0, 2.0]),
+                  jnp.float32(np.pi / 2), jnp.array([1.0, 1.5]), jnp.float32(1.0), jnp.array([0.2, -0.1]),
+                  jnp.float32(0.1))
+    p_hat, p_end, th_hat, th_end, v_des, w_des, v_f, w_f, standing = (np.asarray(x) for x in out)
+    ph = 0.5 + 0.01 / 1.8  # one step ahead: 0.505556
+    # d_w = Rz(pi/2) (1, 0.5) = (-0.5, 1.0)
+    np.testing.assert_allclose(p_hat, [1 - 0.5 * ph, 2 + ph], atol=1e-5)  # (0.747222, 2.505556)
+    np.testing.assert_allclose(p_end, [0.5, 3.0], atol=1e-5)
+    # p_hat - p = (-0.252778, 1.005556) -> clip 0.4 on y; + d_w / T0 = (-0.277778, 0.555556)
+    np.testing.assert_allclose(v_des, [-0.277778 - 0.252778, 0.555556 + 0.4], atol=1e-5)
+    np.testing.assert_allclose(v_f, 0.55 * np.array([0.2, -0.1]) + 0.45 * v_des, atol=1e-6)  # (-0.12875, 0.375)
+    np.testing.assert_allclose(v_f, [-0.12875, 0.375], atol=1e-5)
+    assert th_hat == pytest.approx(np.pi / 2 + 0.6 * ph, abs=1e-5)  # 1.874130
+    assert th_end == pytest.approx(np.pi / 2 + 0.6, abs=1e-5)
+    assert w_des == pytest.approx(0.6 / 1.8 + (1.874130 - 1.0), abs=1e-5)  # 1.207463, inside +-2
+    assert w_f == pytest.approx(0.55 * 0.1 + 0.45 * 1.207463, abs=1e-5)  # 0.598358
+    assert not standing
+
+
+def test_processed_targets_yaw_rate_clip():
+    # yaw -1.0: 0.333333 + (1.874130 + 1.0) = 3.207463 -> clipped to 2
+    out = targets(jnp.array([1.0, 0.5, 0.6]), jnp.float32(1.8), jnp.float32(0.5), jnp.array([1.0, 2.0]),
+                  jnp.float32(np.pi / 2), jnp.array([1.0, 1.5]), jnp.float32(-1.0), jnp.zeros(2), jnp.float32(0.0))
+    assert float(out[5]) == pytest.approx(2.0)
+    assert float(out[7]) == pytest.approx(0.9)  # w_f = 0.45 * 2
+
+
+def test_processed_targets_zero_while_standing():
+    out = targets(jnp.zeros(3), jnp.float32(1.8), jnp.float32(0.0), jnp.array([1.0, 2.0]), jnp.float32(0.3),
+                  jnp.array([3.0, -1.0]), jnp.float32(-0.5), jnp.array([0.2, -0.1]), jnp.float32(0.4))
+    p_hat, p_end, th_hat, th_end, v_des, w_des, v_f, w_f, standing = (np.asarray(x) for x in out)
+    assert standing
+    np.testing.assert_allclose(p_hat, [1.0, 2.0]) and np.testing.assert_allclose(p_end, [1.0, 2.0])
+    np.testing.assert_allclose(v_des, 0.0) and np.testing.assert_allclose(w_des, 0.0)
+    assert th_hat == pytest.approx(0.3) and th_end == pytest.approx(0.3)
+    np.testing.assert_allclose(v_f, [0.11, -0.055], atol=1e-6)  # only the low-pass decay 0.55
+    assert w_f == pytest.approx(0.22)
+
+
+def test_command_obs_scale():
+    u = np.asarray(commands.command_obs(jnp.float32(0.25), jnp.float32(0.125), jnp.array([0.5, -0.2, 1.0]),
+                                        jnp.array([0.1, 0.3, -2.0]), CFG))
+    np.testing.assert_allclose(u, [1, 0, np.sqrt(0.5), np.sqrt(0.5), 1.0, -0.4, 0.2, 0.2, 0.6, -0.4], atol=1e-6)
+
+
+def test_scripted_commands_via_env(env_det):
+    ce = env_det
+    env = ce.env
+    st = ce.reset(ce.keys(5))
+    one = jax.tree.map(lambda x: x[0], st)
+    one = env.set_script(one, [[0.4, -0.1, 0.2]], [1.8])  # script_len 1
+    with pytest.raises(ValueError):
+        env.set_script(one, [[0.4, -0.1, 0.2], [0.0, 0.0, 0.0]], [1.8, 0.9])
+    np.testing.assert_allclose(one.cmd.xi1, [0.4, -0.1, 0.2])
+    # force the period end at the next step: k_timer = N - 1
+    n = int(round(float(one.cmd.T0) / DT))
+    one = one.replace(cmd=one.cmd.replace(k_timer=jnp.int32(n - 1)))
+    batch = jax.tree.map(lambda x: jnp.stack([x] * 8), one)
+    batch = ce.step(batch, ce.zeros(), ce.weights)
+    np.testing.assert_allclose(batch.cmd.xi0[0], [0.4, -0.1, 0.2], atol=1e-6)
+    assert float(batch.cmd.T0[0]) == pytest.approx(1.8)
+    assert bool(batch.cmd.first_leg[0])  # py0 = -0.1 <= -0.01: right leg first
+    # past the script's end: stand for one gait period at a time
+    np.testing.assert_allclose(batch.cmd.xi1[0], 0.0) and np.testing.assert_allclose(batch.cmd.T1[0], 0.9)
+    assert not bool(batch.targets.standing[0])
+    # p_end = start + Rz(start_yaw) (0.4, -0.1)
+    R = np.array([[np.cos(batch.cmd.start_yaw[0]), -np.sin(batch.cmd.start_yaw[0])],
+                  [np.sin(batch.cmd.start_yaw[0]), np.cos(batch.cmd.start_yaw[0])]])
+    np.testing.assert_allclose(batch.targets.p_end[0], batch.cmd.start_xy[0] + R @ np.array([0.4, -0.1]), atol=1e-5)

@@ -1,0 +1,179 @@
+"""The deploy controller (numpy + mujoco) against the training side: same clocks as commands.py,
+same actor observation as the MJX env for the same physical state, PD law and limits, no JAX."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from p2p_mjx import commands
+from p2p_mjx.config import CommandConfig, EnvConfig
+from p2p_mjx.deploy import P2PController, Sensors, StandInPolicy
+from p2p_mjx.robot import robot_spec
+
+
+class Replay:
+    """A stand-in policy returning preset actions in order (and recording what it saw)."""
+
+    def __init__(self, actions):
+        self.actions = list(actions)
+        self.seen = []
+
+    def __call__(self, obs):
+        self.seen.append(np.array(obs))
+        return self.actions[len(self.seen) - 1]
+
+
+def standing_sensors(spec=None):
+    spec = spec or robot_spec()
+    return Sensors(spec.default_qpos.copy(), np.zeros(12), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+
+
+# ------------------------------------------------------------------------------------- no JAX
+def test_deploy_modules_import_without_jax():
+    code = ("import sys\n"
+            "for m in ('jax', 'jaxlib', 'flax', 'brax', 'optax', 'orbax'): sys.modules[m] = None\n"
+            "import p2p_mjx.deploy, p2p_mjx.sim2sim, p2p_mjx.demo, p2p_mjx.command_math, p2p_mjx.policy_np\n"
+            "from p2p_mjx.cli import build_parser\n"
+            "build_parser('sim2sim'); build_parser('demo')\n"
+            "c = p2p_mjx.deploy.P2PController(p2p_mjx.deploy.StandInPolicy(scale=0.0))\n"
+            "import numpy as np\n"
+            "c.tick((c.q_default, np.zeros(12), np.array([1.0, 0, 0, 0]), np.zeros(3)))\n"
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('jax', 'flax') and sys.modules[m] is not None]\n"
+            "assert not bad, bad\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+# ------------------------------------------------------------------------------------- clocks
+SCRIPT = [((0.5, 0.0, 0.0), 1.8), ((0.0, 0.0, 0.0), 0.9), ((0.3, -0.2, 0.4), 0.9),
+          ((0.4, 0.3, -0.5), 2.7), ((-0.6, -0.005, 0.0), 3.6), ((0.0, 0.0, 0.0), 1.8), ((0.1, -0.3, 0.0), 0.9)]
+
+
+def test_clocks_match_commands_py():
+    cfg = CommandConfig()
+    dt = EnvConfig().dt
+    xis = jnp.asarray([x for x, _ in SCRIPT], jnp.float32)
+    Ts = jnp.asarray([t for _, t in SCRIPT], jnp.float32)
+    cmd = commands.initial_command(jax.random.PRNGKey(0), jnp.zeros(2), jnp.float32(0.0), cfg, len(SCRIPT))
+    cmd = cmd.replace(T0=jnp.float32(0.9), script_xi=xis, script_T=Ts, scripted=jnp.bool_(True),
+                      script_idx=jnp.int32(1), xi1=xis[0], T1=Ts[0])  # as P2PEnv.set_script
+    adv = jax.jit(lambda c: commands.advance(c, jax.random.PRNGKey(1), jnp.zeros(2), jnp.float32(0.0), cfg, dt))
+    clk = jax.jit(lambda c: commands.clocks(c, cfg, dt))
+
+    ctrl = P2PController(StandInPolicy(scale=0.0))
+    ctrl.reset(stand_duration=0.9)
+    ctrl.queue_commands(SCRIPT)
+    n = int(round((0.9 + sum(t for _, t in SCRIPT) + 2 * 0.9) / dt))
+    shifts = 0
+    for i in range(n):
+        if i > 0:
+            cmd, done = adv(cmd)
+            shifted = ctrl._advance()
+            assert bool(done) == shifted, i
+            shifts += shifted
+        c = ctrl.clock
+        np.testing.assert_allclose(c.xi0, cmd.xi0, atol=1e-6, err_msg=f"xi0 step {i}")
+        np.testing.assert_allclose(c.xi1, cmd.xi1, atol=1e-6, err_msg=f"xi1 step {i}")
+        assert (c.k_timer, c.k_move, c.first_leg) == (int(cmd.k_timer), int(cmd.k_move), bool(cmd.first_leg)), i
+        assert abs(c.T0 - float(cmd.T0)) < 1e-6 and abs(c.T1 - float(cmd.T1)) < 1e-6, i
+        phi, phi_g, _ = clk(cmd)
+        np.testing.assert_allclose(ctrl.clocks(), (phi, phi_g), atol=1e-6, err_msg=f"clocks step {i}")
+    assert shifts == len(SCRIPT) + 2
+
+
+def test_set_command_replaces_pending():
+    ctrl = P2PController(StandInPolicy(scale=0.0))
+    ctrl.queue_commands([((0.5, 0, 0), 1.8), ((0.2, 0, 0), 0.9)])
+    assert ctrl.pending == 2
+    ctrl.set_command((0.0, 0.3, 0.0), 0.9)
+    assert ctrl.pending == 1 and np.allclose(ctrl.clock.xi1, (0, 0.3, 0))
+    with pytest.raises(ValueError, match="duration"):
+        ctrl.set_command((0.1, 0, 0), 0.0)
+    with pytest.raises(ValueError, match="displacement"):
+        ctrl.queue_commands([((0.1, 0), 0.9)])
+
+
+# ------------------------------------------------------------------------------------- PD
+def test_lowpass_per_tick_matches_training_per_physics_step():
+    cfg = EnvConfig()
+    a = np.full(12, 2.0, np.float32)
+    ctrl = P2PController(Replay([a] * 10))
+    s = standing_sensors(ctrl.spec)
+    for _ in range(ctrl.decimation):  # one policy step = 10 ticks at 1 kHz
+        ctrl.tick(s)
+    q_cmd = ctrl.q_default + cfg.action_scale * a
+    want = ctrl.q_default.copy()
+    for _ in range(cfg.substeps):  # = 5 physics steps at 2 ms in training
+        want = cfg.pd_target_lowpass * want + (1 - cfg.pd_target_lowpass) * q_cmd
+    np.testing.assert_allclose(ctrl.q_used, want, rtol=0, atol=1e-12)
+
+
+def test_pd_torque_and_clipping():
+    spec = robot_spec()
+    ctrl = P2PController(Replay([np.full(12, 18.0, np.float32)] + [np.full(12, 100.0, np.float32)] * 5))
+    s = standing_sensors(spec)
+    tau = ctrl.tick(s)
+    a = ctrl.lowpass
+    q_used = a * spec.default_qpos + (1 - a) * (spec.default_qpos + 0.25 * 18.0)
+    want = np.clip(spec.kp * (q_used - spec.default_qpos), -spec.effort_limit, spec.effort_limit)
+    np.testing.assert_allclose(tau, want, rtol=1e-12)
+    far = Sensors(spec.default_qpos - 3.0, np.full(12, -50.0), s.quat, s.gyro)
+    for _ in range(30):
+        tau = ctrl.tick(far)
+    np.testing.assert_array_equal(tau, spec.effort_limit)
+    far = Sensors(spec.default_qpos + 8.0, np.full(12, 50.0), s.quat, s.gyro)
+    np.testing.assert_array_equal(ctrl.tick(far), -spec.effort_limit)
+    assert np.all(ctrl.last_action == 18.0)  # actions are clipped to +-18 like in training
+
+
+# ------------------------------------------------------------------------------------- vs MJX
+def _sensors_of(data, r):
+    qpos, qvel = np.asarray(data.qpos[r], np.float64), np.asarray(data.qvel[r], np.float64)
+    return Sensors(qpos[7:], qvel[6:], qpos[3:7], qvel[3:6])
+
+
+def test_actor_observation_matches_mjx_env(env_det):
+    """Lockstep: the env and the controller see the same physical states, commands and actions; the
+    controller's whole 15-frame history equals the env's actor history at every policy step."""
+    c, env = env_det, env_det.env
+    n_rob = 2
+    xi = np.array([[0.45, -0.15, 0.3], [-0.3, 0.2, -0.4]], np.float32)
+    T = np.array([0.9, 1.8], np.float32)
+    state = c.reset(c.keys(3))
+    k = state.cmd.xi0.shape[0]
+    # a short first standing period (0.1 s), then one scripted command (as set_script), then standing
+    cmd = state.cmd.replace(T0=jnp.full((k,), 0.1), scripted=jnp.ones((k,), bool),
+                            script_xi=jnp.asarray(np.resize(xi, (k, 1, 3))), script_T=jnp.asarray(np.resize(T, (k, 1))),
+                            script_idx=jnp.ones((k,), jnp.int32), xi1=jnp.asarray(np.resize(xi, (k, 3))),
+                            T1=jnp.asarray(np.resize(T, (k,))))
+    # the reset frame was built with the sampled xi1: rebuild its command part with the env's own functions
+    cc, dt = env.cfg.commands, env.dt
+    u = jax.vmap(lambda m: commands.command_obs(*commands.clocks(m, cc, dt)[:2], m.xi0, m.xi1, cc))(cmd)
+    state = state.replace(cmd=cmd, actor_hist=state.actor_hist.at[:, 0, :10].set(u))
+    rng = np.random.default_rng(0)
+    n_steps = 30
+    actions = (0.6 * rng.standard_normal((n_steps, k, 12))).astype(np.float32)
+    actions[3] *= 40.0  # some beyond the clip
+    ctrls = []
+    for r in range(n_rob):
+        ct = P2PController(Replay(actions[:, r]), cfg=env.cfg)
+        ct.reset(stand_duration=0.1)
+        ct.queue_commands([(xi[r], T[r])])
+        ctrls.append(ct)
+    worst = 0.0
+    for i in range(n_steps):
+        for r, ct in enumerate(ctrls):
+            ct.policy_step(_sensors_of(state.data, r))
+            want = np.asarray(state.actor_hist[r])
+            err = np.abs(ct.hist - want)
+            worst = max(worst, float(err.max()))
+            assert err.max() < 1e-5, (i, r, np.unravel_index(err.argmax(), err.shape), err.max())
+        state = c.step(state, jnp.asarray(actions[i]), c.weights)
+    assert ctrls[0].clock.shifts == 1 and not ctrls[0].standing()  # the command clocks ran
+    assert float(np.max(np.abs(ctrls[0].hist[:, :4] - ctrls[0].hist[-1, :4]))) > 0.1  # u changed
+    print(f"max |obs_deploy - obs_mjx| = {worst:.2e}")

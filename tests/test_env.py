@@ -1,0 +1,101 @@
+"""The jitted, vmapped env (issue 2 acceptance): 300 NaN-free steps over 8 robots, identical pytree
+structure for reset/step/auto_reset, no recompilation (also when the reward weights change),
+observation shapes, non-negative reward, time-out truncation."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import N_ROBOTS
+
+
+def _sig(tree):
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, [(x.shape, x.dtype) for x in leaves]
+
+
+@pytest.fixture(scope="module")
+def rollout(env_default):
+    ce = env_default
+    st = ce.reset(ce.keys(0))
+    s0 = st
+    key = jax.random.PRNGKey(1)
+    bad, rmin, dones, stepped = [], np.inf, 0, None
+    for t in range(300):
+        key, k = jax.random.split(key)
+        st = ce.step(st, 0.5 * jax.random.normal(k, (N_ROBOTS, 12)), ce.weights)
+        stepped = stepped or st
+        for name, x in (("state", st.obs["state"]), ("privileged_state", st.obs["privileged_state"]),
+                        ("reward", st.reward), ("qpos", st.data.qpos)):
+            if not np.all(np.isfinite(np.asarray(x))):
+                bad.append((t, name))
+        rmin = min(rmin, float(st.reward.min()))
+        dones += int(st.done.sum())
+        st = ce.auto_reset(st)
+    return dict(reset=s0, stepped=stepped, final=st, bad=bad, rmin=rmin, dones=dones)
+
+
+def test_300_steps_no_nan(rollout):
+    assert rollout["bad"] == []
+    assert np.all(np.asarray(rollout["final"].info["steps"]) <= 300)
+
+
+def test_total_reward_nonnegative(rollout):
+    assert rollout["rmin"] >= 0.0
+
+
+def test_obs_shapes(env_default, rollout):
+    st = rollout["reset"]
+    assert {k: v.shape[1:] for k, v in st.obs.items()} == {"state": (945,), "privileged_state": (615,)}
+    assert env_default.env.observation_size == {"state": 945, "privileged_state": 615}
+    assert env_default.env.action_size == 12
+
+
+def test_reset_step_autoreset_same_structure(env_default, rollout):
+    r, s = _sig(rollout["reset"]), _sig(rollout["stepped"])
+    assert r[0] == s[0]
+    assert r[1] == s[1]
+    a = env_default.auto_reset(rollout["stepped"])
+    assert _sig(a) == s
+
+
+def test_no_recompilation_and_weights_are_traced(env_default, rollout):
+    ce = env_default
+    st = rollout["final"]
+    n_step, n_reset = ce.step._cache_size(), ce.reset._cache_size()
+    assert n_step == 1 and n_reset == 1  # 300 calls so far, one compile
+    w2 = {k: v * 2.0 + 1.0 for k, v in ce.weights.items()}
+    st2 = ce.step(st, ce.zeros(), w2)
+    ce.reset(ce.keys(7))
+    assert ce.step._cache_size() == 1 and ce.reset._cache_size() == 1
+    # the new weights took effect: terms are dt * w * r, so the torque term with w2 = 2 w + 1
+    st1 = ce.step(st, ce.zeros(), ce.weights)
+    t1, t2 = st1.metrics["reward/torque"], st2.metrics["reward/torque"]
+    w = float(ce.weights["torque"])
+    np.testing.assert_allclose(np.asarray(t2), np.asarray(t1) * (2 * w + 1) / w, rtol=1e-4)
+    assert ce.step._cache_size() == 1
+
+
+def test_metrics_carry_every_term(rollout):
+    from p2p_mjx import rewards
+    m = rollout["stepped"].metrics
+    assert {f"reward/{k}" for k in rewards.REWARDS} <= set(m)
+    assert {"err/position_track", "err/heading_track", "err/position_final", "err/heading_final"} <= set(m)
+
+
+def test_time_out_sets_truncation(env_det):
+    ce = env_det  # episode_length_s 0.05 -> episode_steps = 5
+    assert ce.env.cfg.episode_steps == 5
+    st = ce.reset(ce.keys(2))
+    for t in range(1, 6):
+        st = ce.step(st, ce.zeros(), ce.weights)
+        np.testing.assert_array_equal(st.info["steps"], t)
+        expect = 1.0 if t == 5 else 0.0
+        np.testing.assert_array_equal(st.info["truncation"], expect)
+        np.testing.assert_array_equal(st.done, expect)
+        assert not np.any(np.asarray(st.info["fell"]))
+    st = ce.auto_reset(st)  # a fresh episode where done
+    np.testing.assert_array_equal(st.info["steps"], 0)
+    np.testing.assert_allclose(st.data.qpos[:, 2], 1.11 + 0.04, atol=1e-6)  # reset 0.04 m above nominal

@@ -1,0 +1,139 @@
+"""The AzureLoong model (issue 2, acceptance "The model"): mass, default-pose geometry, collision
+filtering, RobotSpec consistency, and standing 5 s under the default PD in CPU MuJoCo and in MJX."""
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from p2p_mjx.robot import (ACTUATORS, DEFAULT_JOINT_POS, FEET_DEFAULT_POS_IN_BASE, NOMINAL_BASE_HEIGHT,
+                           joint_kind, load_model, robot_spec)
+
+STAND_S = 5.0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return robot_spec()
+
+
+@pytest.fixture(scope="module")
+def default_data(model, spec):
+    d = mujoco.MjData(model)
+    d.qpos[:] = spec.default_qpos_full()  # base at 1.11 m, identity orientation
+    mujoco.mj_forward(model, d)
+    return d
+
+
+def lowest_corner_z(model, d, g):
+    R, c, half = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g], model.geom_size[g]
+    return min((c + R @ (half * np.array(s)))[2] for s in itertools.product((-1, 1), repeat=3))
+
+
+def test_total_mass(model, spec):
+    # data sheet: 77.35 kg in all (lumped upper body + two legs)
+    assert abs(model.body_mass.sum() - 77.35) <= 0.05
+    assert spec.total_mass == pytest.approx(model.body_mass.sum())
+
+
+def test_default_pose_soles_on_floor_and_ankles_at_default(model, spec, default_data):
+    d = default_data
+    assert d.qpos[2] == pytest.approx(NOMINAL_BASE_HEIGHT)
+    for g in spec.foot_geom_ids:  # the lowest corner of each foot box is at the floor (z = 0) +- 2 mm
+        assert abs(lowest_corner_z(model, d, g)) <= 2e-3
+    base = d.xpos[spec.base_body_id]
+    R = d.xmat[spec.base_body_id].reshape(3, 3)
+    for i, b in enumerate(spec.foot_body_ids):  # ankle-roll body origins in the base frame
+        p_b = R.T @ (d.xpos[b] - base)
+        np.testing.assert_allclose(p_b, FEET_DEFAULT_POS_IN_BASE[i], atol=2e-3)
+    # left foot on +y, right foot on -y
+    assert FEET_DEFAULT_POS_IN_BASE[0, 1] > 0 > FEET_DEFAULT_POS_IN_BASE[1, 1]
+
+
+def test_only_foot_geoms_collide(model, spec):
+    colliding = {i for i in range(model.ngeom) if model.geom_contype[i] or model.geom_conaffinity[i]}
+    assert colliding == {*spec.foot_geom_ids.tolist(), spec.floor_geom_id}
+    f, (l, r) = spec.floor_geom_id, spec.foot_geom_ids
+    pairs = lambda a, b: bool(model.geom_contype[a] & model.geom_conaffinity[b]  # noqa: E731
+                              or model.geom_contype[b] & model.geom_conaffinity[a])
+    assert pairs(f, l) and pairs(f, r)
+    assert not pairs(l, r)  # feet do not collide with each other
+    assert model.npair == 0 and model.nexclude == 0  # no explicit pairs bypass the bitmasks
+
+
+def test_robot_spec_consistent_with_model(model, spec):
+    assert spec.num_joints == 12 == model.nu and model.nq == 19 and model.nv == 18
+    assert model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
+    for j, name in enumerate(spec.joint_names):
+        jid = model.joint(name).id
+        assert model.jnt_qposadr[jid] == 7 + j and model.jnt_dofadr[jid] == 6 + j
+        assert model.actuator_trnid[j, 0] == jid
+        kind = joint_kind(name)
+        assert (spec.kp[j], spec.kd[j], spec.effort_limit[j], spec.velocity_limit[j]) == ACTUATORS[kind]
+        assert spec.default_qpos[j] == DEFAULT_JOINT_POS[kind]
+        lo, hi = model.jnt_range[jid]
+        assert lo <= spec.default_qpos[j] <= hi
+    assert spec.joint_names[:6] == tuple(f"J_{k}" for k in ("hip_l_roll", "hip_l_yaw", "hip_l_pitch",
+                                                            "knee_l_pitch", "ankle_l_pitch", "ankle_l_roll"))
+    assert spec.index("J_knee_r_pitch") == 9
+    np.testing.assert_array_equal(spec.indices("ankle_pitch"), [4, 10])
+    np.testing.assert_array_equal(spec.indices("hip_yaw"), [1, 7])
+    assert model.body(spec.base_body_id).name == "base_link"
+    assert [model.body(b).name for b in spec.foot_body_ids] == ["Link_ankle_l_roll", "Link_ankle_r_roll"]
+    assert [model.body(b).name for b in spec.hip_yaw_body_ids] == ["Link_hip_l_yaw", "Link_hip_r_yaw"]
+    assert [model.geom_bodyid[g] for g in spec.foot_geom_ids] == spec.foot_body_ids.tolist()
+    assert model.geom(spec.floor_geom_id).name == "floor" and model.site(spec.imu_site_id).name == "imu"
+    # x3 observation-noise factor exactly on the 4 ankle joints
+    np.testing.assert_array_equal(spec.obs_noise_joint_factor, [1, 1, 1, 1, 3, 3] * 2)
+
+
+def _pd(spec, q, dq):
+    return np.clip(spec.kp * (spec.default_qpos - q) - spec.kd * dq, -spec.effort_limit, spec.effort_limit)
+
+
+def _assert_stood(spec, qpos_end):
+    # no fall and no drift: base xy within 2 cm of the start (0, 0), height within 2 cm of 1.11 m
+    assert np.linalg.norm(qpos_end[:2]) <= 0.02
+    assert abs(qpos_end[2] - NOMINAL_BASE_HEIGHT) <= 0.02
+
+
+def test_stands_5s_cpu_mujoco(model, spec):
+    assert model.opt.timestep == 0.002
+    d = mujoco.MjData(model)
+    d.qpos[:] = spec.default_qpos_full()
+    for _ in range(int(STAND_S / model.opt.timestep)):  # 2500 steps
+        d.ctrl[:] = _pd(spec, d.qpos[7:], d.qvel[6:])
+        mujoco.mj_step(model, d)
+    assert np.all(np.isfinite(d.qpos))
+    _assert_stood(spec, d.qpos)
+
+
+def test_stands_5s_mjx(model, spec):
+    mx = mjx.put_model(model)
+    kp, kd, eff, q0 = (jnp.asarray(x) for x in (spec.kp, spec.kd, spec.effort_limit, spec.default_qpos))
+
+    def body(d, _):
+        tau = jnp.clip(kp * (q0 - d.qpos[7:]) - kd * d.qvel[6:], -eff, eff)
+        d = mjx.step(mx, d.replace(ctrl=tau))
+        return d, d.qpos[:3]
+
+    @jax.jit
+    def run(d):
+        return jax.lax.scan(body, d, None, length=int(STAND_S / model.opt.timestep))
+
+    d0 = mjx.make_data(mx).replace(qpos=jnp.asarray(spec.default_qpos_full(), jnp.float32))
+    d, traj = run(d0)
+    traj = np.asarray(traj)
+    assert np.all(np.isfinite(traj))
+    _assert_stood(spec, np.asarray(d.qpos))
+    assert traj[:, 2].min() > NOMINAL_BASE_HEIGHT - 0.02  # never sank/fell on the way

@@ -1,0 +1,140 @@
+"""PPO loop: the adaptive-KL rule, init std, no recompiles, NaN guard, multi-device, learning."""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from p2p_mjx import ppo
+from p2p_mjx.checkpoint import Checkpointer
+from p2p_mjx.config import EnvConfig
+from p2p_mjx.train import TrainingDiverged, train
+from train_fixtures import ROOT, TOY_CFG, smoke_cfgs, smoke_env, tmpdir, toy_env
+
+
+def test_adaptive_learning_rate_rule():
+    cfg = TOY_CFG  # desired_kl 0.01, lr in [1e-5, 1e-2]
+    lr = jnp.float32(1e-3)
+    assert np.isclose(ppo.adapt_learning_rate(lr, 0.03, cfg), 1e-3 / 1.5)  # kl > 2 x target
+    assert np.isclose(ppo.adapt_learning_rate(lr, 0.004, cfg), 1.5e-3)  # kl < target / 2
+    assert np.isclose(ppo.adapt_learning_rate(lr, 0.01, cfg), 1e-3)
+    assert np.isclose(ppo.adapt_learning_rate(jnp.float32(1e-5), 1.0, cfg), 1e-5)  # clipped at min_lr
+    assert np.isclose(ppo.adapt_learning_rate(jnp.float32(1e-2), 0.0, cfg), 1e-2)  # and at max_lr
+
+
+def test_initial_action_std_is_the_configs():
+    env = toy_env()
+    for std in (1.0, 0.3):
+        nets = ppo.make_networks(env.observation_size, env.action_size, TOY_CFG.__class__(init_action_std=std))
+        p = nets.policy_network.init(jax.random.PRNGKey(0))
+        loc, scale = nets.policy_network.apply(ppo.running_statistics.init_state(
+            {k: jnp.zeros(n) for k, n in env.observation_size.items()}), p,
+            {"state": jnp.ones((3, env.observation_size["state"]))})
+        np.testing.assert_allclose(nets.parametric_action_distribution.create_dist((loc, scale)).scale, std, rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def toy_run():
+    env = toy_env()
+    r = train(tmpdir("toy_learn"), EnvConfig(), TOY_CFG, num_updates=40, env=env, progress=False,
+              tensorboard=False, return_state=True)
+    return env, r
+
+
+def test_toy_learns_and_reports_metrics(toy_run):
+    _, r = toy_run
+    h = r.history
+    assert len(h) == 40 and all(np.isfinite(row["loss/total_loss"]) for row in h)
+    for k in ("reward/position", "reward/effort", "err/position", "episode/return", "episode/length", "lr"):
+        assert k in h[0], k
+    first = np.mean([row["err/position"] for row in h[:3]])
+    last = np.mean([row["err/position"] for row in h[-3:]])
+    # the untrained policy wanders around its start (~1 m from a random target); a policy that learned
+    # to steer ends well inside half of that
+    assert last < 0.5 * first, (first, last)
+    assert np.mean([row["reward/total"] for row in h[-3:]]) > 2 * np.mean([row["reward/total"] for row in h[:3]])
+
+
+def test_weights_are_an_argument_not_a_constant(toy_run):
+    env, r = toy_run
+    mesh = ppo.make_mesh()
+    step = ppo.make_train_step(env, TOY_CFG, mesh)
+    assert step is ppo.make_train_step(env, TOY_CFG, mesh)  # per-env cache: no re-trace
+    ts = r.state
+    w = env.default_weights()
+    n0 = step._cache_size()
+    ts, m1 = step(ts, w)
+    ts, m2 = step(ts, {k: v * 3.0 for k, v in w.items()})
+    assert step._cache_size() == n0  # same compilation for new weight values
+    assert float(m2["reward/effort"]) != float(m1["reward/effort"])
+
+
+def test_nan_guard_keeps_last_good_checkpoint():
+    env = toy_env()
+    run = tmpdir("nan")
+    train(run, EnvConfig(), TOY_CFG, num_updates=4, env=env, progress=False, tensorboard=False)
+    bad = {k: jnp.float32(np.nan) for k in env.default_weights()}
+    with pytest.raises(TrainingDiverged) as e:
+        train(run, resume=True, num_updates=8, env=env, weights=bad, progress=False, tensorboard=False)
+    msg = str(e.value)
+    assert "\n" not in msg and "NaN" in msg and "update 5" in msg and "checkpoints/4" in msg
+    ck = Checkpointer(run)
+    assert ck.all_steps() == [4]
+    _, meta = ck.read_meta()
+    assert meta["update"] == 4
+
+
+_MULTI = r"""
+import json, sys, jax, numpy as np
+sys.path.insert(0, {tests!r})
+from train_fixtures import TOY_CFG, tmpdir, toy_env
+from p2p_mjx.config import EnvConfig
+from p2p_mjx.train import train
+assert jax.device_count() == 2
+r = train(tmpdir("multi"), EnvConfig(), TOY_CFG, num_updates=40, env=toy_env(), progress=False,
+          tensorboard=False, return_state=True)
+leaf = r.state.params.policy["params"]["Dense_0"]["kernel"]
+shards = [np.asarray(s.data) for s in leaf.addressable_shards]
+env_shards = [s.data.shape[0] for s in r.state.ep_return.addressable_shards]
+print(json.dumps({{"devices": len(shards), "replicas_equal": all(np.array_equal(shards[0], s) for s in shards),
+                  "env_shards": env_shards,
+                  "err": [row["err/position"] for row in r.history], "finite": all(np.isfinite(row["loss/total_loss"]) for row in r.history)}}))
+"""
+
+
+def test_two_devices_same_algorithm(toy_run):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", _MULTI.format(tests=str(ROOT / "tests"))], env=env, cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["devices"] == 2 and res["replicas_equal"] and res["finite"]
+    assert res["env_shards"] == [TOY_CFG.num_envs // 2] * 2  # each device steps half the robots
+    e = res["err"]
+    assert np.mean(e[-3:]) < 0.5 * np.mean(e[:3])  # learns like the 1-device run (same criterion)
+    # and about as well: same algorithm, different random draws
+    one = np.mean([row["err/position"] for row in toy_run[1].history[-5:]])
+    assert np.mean(e[-5:]) < 2.0 * one + 0.1
+
+
+@pytest.mark.slow
+def test_smoke_config_trains_on_the_real_env():
+    """The real env with experiments/configs/smoke.gin runs end to end with finite losses and reports
+    every reward term and tracking error. Learning is asserted on the toy env above: in the ~1e4-5e4
+    env steps a 2-core CI can afford, the walker's episode return does not move measurably (measured:
+    count-weighted return 2.72 over updates 1-100 vs 2.73 over 301-400 of a 400-update smoke run)."""
+    env_cfg, ppo_cfg = smoke_cfgs()
+    r = train(tmpdir("smoke_train"), env_cfg, ppo_cfg, num_updates=6, env=smoke_env(), progress=False,
+              tensorboard=False)
+    h = r.history
+    assert len(h) == 6 and all(np.isfinite(row["loss/total_loss"]) and np.isfinite(row["reward/total"]) for row in h)
+    names = set(h[0])
+    assert {f"reward/{k}" for k in env_cfg.rewards.as_dict()} <= names
+    assert any(k.startswith("err/position") for k in names) and any(k.startswith("err/heading") for k in names)

@@ -1,0 +1,99 @@
+"""Domain randomization (REFERENCE.md §8): ranges, per-robot variety, and determinism when off."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from p2p_mjx import randomization
+from p2p_mjx.config import RandomizationConfig
+from p2p_mjx.robot import load_model, robot_spec
+
+
+def _check(p, cfg, m, spec, n):
+    b = spec.base_body_id
+    for k, rng in (("kp_scale", cfg.kp_scale), ("kd_scale", cfg.kd_scale)):
+        x = np.asarray(getattr(p, k))
+        assert x.shape == (n, 12) and np.all((x >= rng[0]) & (x <= rng[1])), k
+        assert len(np.unique(x)) == x.size, k  # every robot and joint different
+    # base mass = nominal * link scale + U[0, 5] kg
+    mb, (lo, hi) = np.asarray(p.base_mass), cfg.link_mass_scale
+    assert np.all((mb >= m.body_mass[b] * lo - 1e-4) & (mb <= m.body_mass[b] * hi + 5 + 1e-4))
+    assert len(np.unique(mb)) == n
+    com = np.asarray(p.com_offset)
+    assert np.all(np.abs(com) <= cfg.base_com_offset) and len(np.unique(com)) == com.size
+    np.testing.assert_allclose(np.asarray(p.body_ipos)[:, b], m.body_ipos[b] + com, atol=1e-6)
+    mu = np.asarray(p.ground_friction)
+    assert np.all((mu >= 0.1) & (mu <= 3.0)) and len(np.unique(mu)) == n
+    gf = np.asarray(p.geom_friction)
+    for g in (*spec.foot_geom_ids, spec.floor_geom_id):  # max-combination: floor and feet carry mu
+        np.testing.assert_allclose(gf[:, g, 0], mu)
+    fl = np.asarray(p.dof_frictionloss)[:, 6:] / 0.02  # frictionloss 0.02 x U[0.1, 2.0]
+    assert np.all((fl >= 0.1 - 1e-5) & (fl <= 2.0 + 1e-5))
+    np.testing.assert_array_equal(np.asarray(p.dof_frictionloss)[:, :6], 0.0)
+    d = np.asarray(p.pd_delay)
+    assert d.dtype == np.int32 and np.all((d >= 0) & (d <= 20))
+    link = np.asarray(p.body_mass) / np.maximum(m.body_mass, 1e-12)
+    others = [i for i in range(m.nbody) if i != b and m.body_mass[i] > 0]
+    assert np.all((link[:, others] >= cfg.link_mass_scale[0] - 1e-5) & (link[:, others] <= cfg.link_mass_scale[1] + 1e-5))
+    return link[:, others]
+
+
+def test_env_reset_params_stage1(env_default):
+    ce = env_default
+    p = ce.reset(ce.keys(21)).params
+    m = load_model()
+    link = _check(p, ce.env.cfg.randomization, m, robot_spec(), 8)
+    add = np.asarray(p.base_mass) - m.body_mass[robot_spec().base_body_id]
+    assert np.all((add >= -1e-4) & (add <= 5 + 1e-4))  # stage 1: + U[0, 5] kg
+    np.testing.assert_allclose(link, 1.0, atol=1e-6)  # stage 1: link masses nominal
+    # delays over more robots: several distinct values of 0..20
+    delays = np.concatenate([np.asarray(ce.reset(ce.keys(s)).params.pd_delay)
+                             for s in range(30, 33)])
+    assert len(np.unique(delays)) >= 8
+
+
+def test_sample_stage2_ranges():
+    m, spec = load_model(), robot_spec()
+    from mujoco import mjx
+    mx = mjx.put_model(m)
+    cfg = RandomizationConfig(kp_scale=(0.5, 1.5), kd_scale=(0.5, 1.5), link_mass_scale=(0.9, 1.1), base_com_offset=0.05)
+    f = jax.jit(jax.vmap(lambda k: randomization.sample(k, mx, cfg, spec.base_body_id, spec.foot_geom_ids,
+                                                       spec.floor_geom_id)))
+    p = f(jax.random.split(jax.random.PRNGKey(0), 256))
+    link = _check(p, cfg, m, spec, 256)
+    assert link.min() < 0.92 and link.max() > 1.08  # the range is used
+    assert np.abs(np.asarray(p.com_offset)).max() > 0.045
+    assert set(np.unique(np.asarray(p.pd_delay))) == set(range(21))  # 256 draws hit all 21 values
+
+
+def test_sample_disabled_is_nominal():
+    m, spec = load_model(), robot_spec()
+    from mujoco import mjx
+    mx = mjx.put_model(m)
+    p = randomization.sample(jax.random.PRNGKey(0), mx, RandomizationConfig(enabled=False), spec.base_body_id,
+                             spec.foot_geom_ids, spec.floor_geom_id)
+    np.testing.assert_array_equal(p.kp_scale, 1.0) and np.testing.assert_array_equal(p.com_offset, 0.0)
+    assert int(p.pd_delay) == 0 and float(p.base_mass) == pytest.approx(m.body_mass[spec.base_body_id])
+    np.testing.assert_allclose(p.body_mass, m.body_mass, rtol=1e-6)
+
+
+def test_deterministic_when_off(env_det):
+    ce = env_det
+    a = 0.3 * jnp.sin(jnp.arange(8 * 12, dtype=jnp.float32).reshape(8, 12))
+
+    def run():
+        st = ce.reset(ce.keys(42))
+        for _ in range(4):
+            st = ce.step(st, a, ce.weights)
+        return st
+
+    s1, s2 = run(), run()
+    l1, l2 = jax.tree.leaves(s1), jax.tree.leaves(s2)
+    assert len(l1) == len(l2) > 50
+    for x, y in zip(l1, l2):
+        np.testing.assert_array_equal(np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x),
+                                      np.asarray(jax.random.key_data(y) if jnp.issubdtype(y.dtype, jax.dtypes.prng_key) else y))
+    # and the robots differ from each other only through their commands: same physics start
+    np.testing.assert_array_equal(np.asarray(s1.params.kp_scale), 1.0)
