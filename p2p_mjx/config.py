@@ -231,6 +231,10 @@ class PPOConfig(_Validated):
     normalize_observations: bool = True
     seed: int = 0
     checkpoint_every: int = 100  # updates
+    # False: checkpoints hold params, optimizer, normalizer, counters and keys but not the robots'
+    # env states (MBs instead of 100s of MBs at 8192 robots); a resume then starts fresh episodes,
+    # so it continues the run without being bit-identical to an uninterrupted one
+    checkpoint_env_state: bool = True
     log_every: int = 10
 
     def validate(self):

@@ -58,47 +58,55 @@ def sample_displacements(key, n: int, T: float, cfg: EnvConfig) -> jax.Array:
 
 def single_p2p(policy_fn, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DURATIONS, stand_s: float = 0.9,
                settle_s: float = 1.0, seed: int = 0) -> dict:
-    """Run the single point-to-point protocol; returns per-group arrays and summary numbers."""
+    """Run the single point-to-point protocol; returns per-group summaries and per-robot arrays.
+
+    All groups run in one vmapped rollout (one compile): each robot's pose is read `settle_s` after
+    its own move ends, from the logged trajectory."""
     env = P2PEnv(env_cfg, script_len=2)
     w = env.default_weights()
     dt = env.dt
+    key = jax.random.PRNGKey(seed)
+    k_xi, k_reset = jax.random.split(key)
+    Ts = np.repeat(np.asarray(durations, np.float32), n_per_group)
+    xis = jnp.concatenate([sample_displacements(k, n_per_group, T, env_cfg)
+                           for k, T in zip(jax.random.split(k_xi, len(durations)), durations)])
+    k_end = np.round((stand_s + Ts + settle_s) / dt).astype(int)  # pose read after this many steps
+    n_steps = int(k_end.max())
+    k_start = int(round(stand_s / dt))  # after this many steps the move's targets are set
+
+    @jax.jit
+    def rollout(xis, Ts, keys):
+        def one(xi, T, k):
+            s = _start_scripted(env, env.reset(k), xi, T, stand_s, 3.6)
+
+            def body(s, _):
+                s = env.step(s, policy_fn(s.obs["state"]), w)
+                return s, (s.data.qpos[:2], s.yaw, s.targets.p_end, s.targets.th_end, s.info["fell"], s.gait.contact)
+
+            _, traj = jax.lax.scan(body, s, None, length=n_steps)
+            return traj
+
+        return jax.vmap(one)(xis, Ts, keys)
+
+    xy, yaw, p_end, th_end, fell, contact = jax.device_get(
+        rollout(xis, jnp.asarray(Ts), jax.random.split(k_reset, len(Ts))))
+    idx = np.arange(len(Ts))
+    pos_err = np.linalg.norm(xy[idx, k_end - 1] - p_end[:, k_start - 1], axis=-1)
+    head_err = np.abs(yaw[idx, k_end - 1] - th_end[:, k_start - 1])
+    fell_any = np.array([fell[i, :k_end[i]].max() for i in idx])
+    steps = np.array([np.clip(np.diff(contact[i, :k_end[i]], axis=0), 0, None).sum() for i in idx])  # touch-downs
     out = {"protocol": "single", "n_per_group": n_per_group, "settle_s": settle_s, "stand_s": stand_s, "groups": {}}
-    for gi, T in enumerate(durations):
-        key = jax.random.PRNGKey(seed * 1000 + gi)
-        k_xi, k_reset = jax.random.split(key)
-        xis = sample_displacements(k_xi, n_per_group, T, env_cfg)
-        n_steps = int(round((stand_s + T + settle_s) / dt))
-        k_start = int(round(stand_s / dt))  # after this many steps the move's targets are set
-
-        @jax.jit
-        def rollout(xis, keys):
-            def one(xi, k):
-                s = env.reset(k)
-                s = _start_scripted(env, s, xi, jnp.float32(T), stand_s, 3.6)
-
-                def body(s, _):
-                    s = env.step(s, policy_fn(s.obs["state"]), w)
-                    return s, (s.targets.p_end, s.targets.th_end, s.info["fell"], s.gait.contact)
-
-                s, (p_end, th_end, fell, contact) = jax.lax.scan(body, s, None, length=n_steps)
-                return s.data.qpos[:2], s.yaw, p_end[k_start - 1], th_end[k_start - 1], fell.max(), contact
-
-            return jax.vmap(one)(xis, keys)
-
-        xy, yaw, p_end, th_end, fell, contact = jax.device_get(rollout(xis, jax.random.split(k_reset, n_per_group)))
-        pos_err = np.linalg.norm(xy - p_end, axis=-1)
-        head_err = np.abs(yaw - th_end)
-        rising = np.clip(np.diff(contact, axis=1), 0, None).sum(axis=(1, 2))  # touch-downs (steps taken)
-        ok = fell < 0.5
+    for T in durations:
+        g = np.isclose(Ts, T)
+        ok = g & (fell_any < 0.5)
+        f = (lambda a, fn: float(fn(a[ok])) if ok.any() else float("nan"))
         out["groups"][f"{T:.1f}"] = {
-            "duration_s": T, "fall_rate": float(1 - ok.mean()),
-            "pos_err_mean": float(pos_err[ok].mean()) if ok.any() else float("nan"),
-            "pos_err_std": float(pos_err[ok].std()) if ok.any() else float("nan"),
-            "heading_err_mean": float(head_err[ok].mean()) if ok.any() else float("nan"),
-            "heading_err_std": float(head_err[ok].std()) if ok.any() else float("nan"),
-            "steps_mean": float(rising[ok].mean()) if ok.any() else float("nan"),
-            "displacement": np.asarray(xis).tolist(), "pos_err": pos_err.tolist(), "heading_err": head_err.tolist(),
-            "fell": fell.tolist(),
+            "duration_s": float(T), "n": int(g.sum()), "fall_rate": float(1 - ok.sum() / g.sum()),
+            "pos_err_mean": f(pos_err, np.mean), "pos_err_std": f(pos_err, np.std),
+            "heading_err_mean": f(head_err, np.mean), "heading_err_std": f(head_err, np.std),
+            "steps_mean": f(steps, np.mean),
+            "displacement": np.asarray(xis)[g].tolist(), "pos_err": pos_err[g].tolist(),
+            "heading_err": head_err[g].tolist(), "fell": fell_any[g].tolist(),
         }
     return out
 

@@ -138,7 +138,9 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     if resume:
         if ckpt.latest_step() is None:
             raise UserError(f"{run_dir}: no checkpoint to resume from")
-        ts, meta = ckpt.restore(ts)
+        _, meta = ckpt.read_meta()
+        whole = meta.get("env_state", True)
+        ts, meta = ckpt.restore(ts, prefixes=("",) if whole else (".params", ".opt_state", ".normalizer", ".key", ".update"))
         ts = ppo.place(ts, mesh)
         wall0 = float(meta.get("wall_s", 0.0))
     else:
@@ -160,7 +162,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     t_last, u_last = None, update  # steps/s measured after the first (compiling) update
 
     def save(u):
-        ckpt.save(u, ts, {"update": u, "env_steps": u * steps_per_update, "config_hash": config_hash(env_cfg, ppo_cfg),
+        tree = ts if ppo_cfg.checkpoint_env_state else ts.replace(env_state=None, ep_return=None, ep_length=None)
+        ckpt.save(u, tree, {"env_state": ppo_cfg.checkpoint_env_state, "update": u, "env_steps": u * steps_per_update, "config_hash": config_hash(env_cfg, ppo_cfg),
                           "wall_s": wall0 + time.monotonic() - t_start})
 
     try:
