@@ -1,5 +1,13 @@
 """The AzureLoong model (issue 2, acceptance "The model"): mass, default-pose geometry, collision
-filtering, RobotSpec consistency, and standing 5 s under the default PD in CPU MuJoCo and in MJX."""
+filtering, RobotSpec consistency, and standing 5 s under a joint PD in CPU MuJoCo and in MJX.
+
+Standing needs stiffer gains than the data sheet's: a fixed-target PD can only hold the robot upright
+if the summed ankle-pitch stiffness exceeds the gravitational toppling stiffness m g h about the
+ankles (h = COM height above the ankle axes). Here m g h = 77.35 * 9.81 * 0.947 = 719 N m/rad and the
+data sheet gives 2 x 200 = 400 N m/rad, so with those gains the robot slowly tips over (the trained
+policy balances it by moving its targets). `test_datasheet_pd_cannot_hold_a_fixed_pose` pins that
+fact; the stand tests use the data sheet's PD with kp x 3 (1200 N m/rad at the ankles) to check the
+model itself (masses, contacts, friction, solver) holds a pose without drift."""
 from __future__ import annotations
 
 import itertools
@@ -97,8 +105,26 @@ def test_robot_spec_consistent_with_model(model, spec):
     np.testing.assert_array_equal(spec.obs_noise_joint_factor, [1, 1, 1, 1, 3, 3] * 2)
 
 
-def _pd(spec, q, dq):
-    return np.clip(spec.kp * (spec.default_qpos - q) - spec.kd * dq, -spec.effort_limit, spec.effort_limit)
+HOLD_KP_SCALE = 3.0  # smallest integer scale with ankle stiffness > m g h (see the module doc)
+
+
+def _pd(spec, q, dq, kp_scale=HOLD_KP_SCALE):
+    return np.clip(kp_scale * spec.kp * (spec.default_qpos - q) - spec.kd * dq, -spec.effort_limit, spec.effort_limit)
+
+
+def test_datasheet_pd_cannot_hold_a_fixed_pose(model, spec, default_data):
+    # toppling stiffness about the ankle axes vs the summed ankle-pitch kp (hand numbers in the doc)
+    com = default_data.subtree_com[spec.base_body_id]
+    h = com[2] - default_data.xpos[spec.foot_body_ids, 2].mean()
+    mgh = model.body_mass.sum() * 9.81 * h
+    assert 0.94 < h < 0.96 and 710 < mgh < 730
+    assert spec.kp[spec.indices("ankle_pitch")].sum() == 400.0 < mgh < HOLD_KP_SCALE * 400.0
+    d = mujoco.MjData(model)
+    d.qpos[:] = spec.default_qpos_full()
+    for _ in range(int(STAND_S / model.opt.timestep)):
+        d.ctrl[:] = _pd(spec, d.qpos[7:], d.qvel[6:], kp_scale=1.0)
+        mujoco.mj_step(model, d)
+    assert d.qpos[2] < 0.9  # it fell: the data-sheet PD alone is not a standing controller
 
 
 def _assert_stood(spec, qpos_end):
@@ -120,7 +146,7 @@ def test_stands_5s_cpu_mujoco(model, spec):
 
 def test_stands_5s_mjx(model, spec):
     mx = mjx.put_model(model)
-    kp, kd, eff, q0 = (jnp.asarray(x) for x in (spec.kp, spec.kd, spec.effort_limit, spec.default_qpos))
+    kp, kd, eff, q0 = (jnp.asarray(x) for x in (HOLD_KP_SCALE * spec.kp, spec.kd, spec.effort_limit, spec.default_qpos))
 
     def body(d, _):
         tau = jnp.clip(kp * (q0 - d.qpos[7:]) - kd * d.qvel[6:], -eff, eff)
