@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import pathlib
 
 import jax
@@ -43,6 +44,16 @@ def _to_numpy(x) -> np.ndarray:
     return np.asarray(jax.device_get(jax.random.key_data(x) if _is_key(x) else x))
 
 
+def _shape_dtype(x) -> tuple[tuple, np.dtype]:
+    """What `_to_numpy(x)` would give, without fetching: a template leaf may be a global array
+    sharded across processes (multi-process resume), whose values this process cannot read."""
+    if _is_key(x):
+        x = jax.eval_shape(jax.random.key_data, x)
+    if not hasattr(x, "shape"):
+        x = np.asarray(x)
+    return tuple(x.shape), np.dtype(x.dtype)
+
+
 def save_config(run_dir, env_cfg: EnvConfig, ppo_cfg: PPOConfig, **extra) -> None:
     d = {"env": to_dict(env_cfg), "ppo": to_dict(ppo_cfg), "config_hash": config_hash(env_cfg, ppo_cfg), **extra}
     p = pathlib.Path(run_dir) / CONFIG_FILE
@@ -64,11 +75,31 @@ def load_config(run_dir) -> tuple[EnvConfig, PPOConfig, dict]:
 
 
 class Checkpointer:
-    def __init__(self, run_dir, max_to_keep: int = 2):
+    """Save / restore numpy trees of one run directory.
+
+    Multi-process runs (`jax.process_count() > 1`, see distributed.py): each process's manager is
+    local to that process (orbax `MultiprocessingOptions(primary_host=this process,
+    active_processes={this process})`), so orbax's cross-process barriers are skipped. Only
+    process 0 saves (the trainer gathers the state to host first, so the tree is plain numpy and
+    complete); the others open the directory `read_only=True` to restore on resume. Orbax's own
+    multi-process save (every process writing its shards) is not used: it would need every process
+    to call `save` and a filesystem shared by all of them for writing.
+    """
+
+    def __init__(self, run_dir, max_to_keep: int = 2, read_only: bool = False):
         ocp = _ocp()
         self.dir = pathlib.Path(run_dir).absolute() / CKPT_DIR
-        self._mngr = ocp.CheckpointManager(self.dir, options=ocp.CheckpointManagerOptions(
-            max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False))
+        kw = {}
+        if jax.process_count() > 1:
+            me = jax.process_index()
+            kw["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+                primary_host=me, active_processes={me}, barrier_sync_key_prefix=f"p2p_mjx_process{me}")
+        opts = (ocp.CheckpointManagerOptions(read_only=True, create=False, max_to_keep=None,
+                                             enable_async_checkpointing=False, **kw) if read_only else
+                ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
+                                             enable_async_checkpointing=False, **kw))
+        self.read_only = read_only
+        self._mngr = ocp.CheckpointManager(self.dir, options=opts)
 
     def latest_step(self) -> int | None:
         return self._mngr.latest_step()
@@ -78,6 +109,8 @@ class Checkpointer:
 
     def save(self, step: int, tree, meta: dict) -> None:
         ocp = _ocp()
+        if self.read_only:
+            raise RuntimeError(f"{self.dir}: opened read-only (not the writing process)")
         flat, _ = jax.tree_util.tree_flatten_with_path(tree)
         arrays = {f"a{i:05d}": _to_numpy(x) for i, (_, x) in enumerate(flat)}
         # orbax refuses zero-size arrays (MJX data has some); their shape is all there is to restore,
@@ -97,12 +130,9 @@ class Checkpointer:
             raise UserError(f"{self.dir / str(step)}: corrupt or unreadable checkpoint ({_first_line(e)})") from None
         return step, r.meta
 
-    def restore(self, template, step: int | None = None, prefixes: tuple[str, ...] = ("",)):
-        """Arrays of checkpoint `step` (default: latest) in the structure of `template`.
-
-        Only template leaves whose key path starts with one of `prefixes` are read (e.g. (".params",
-        ".normalizer")); others keep the template's value. Returns (tree of numpy arrays, meta).
-        """
+    def read_arrays(self, step: int | None = None) -> tuple[dict, dict]:
+        """({key path: numpy array, or None for a zero-size one}, meta) of checkpoint `step`
+        (default: latest); meta["_step"] is the step read."""
         ocp = _ocp()
         step, meta = self.read_meta(step)
         try:
@@ -110,6 +140,16 @@ class Checkpointer:
         except Exception as e:
             raise UserError(f"{self.dir / str(step)}: corrupt or unreadable checkpoint ({_first_line(e)})") from None
         saved = {p: state.get(f"a{i:05d}") for i, p in enumerate(meta.get("paths", []))}  # None: empty
+        return saved, {**meta, "_step": step}
+
+    def restore(self, template, step: int | None = None, prefixes: tuple[str, ...] = ("",)):
+        """Arrays of checkpoint `step` (default: latest) in the structure of `template`.
+
+        Only template leaves whose key path starts with one of `prefixes` are read (e.g. (".params",
+        ".normalizer")); others keep the template's value. Returns (tree of numpy arrays, meta).
+        """
+        saved, meta = self.read_arrays(step)
+        step = meta.pop("_step")
         flat, treedef = jax.tree_util.tree_flatten_with_path(template)
         out = []
         for path, leaf in flat:
@@ -117,15 +157,15 @@ class Checkpointer:
             if not k.startswith(prefixes):
                 out.append(leaf)
                 continue
-            want = _to_numpy(leaf)
-            if want.size == 0 and k in saved:
+            want_shape, want_dtype = _shape_dtype(leaf)
+            if math.prod(want_shape) == 0 and k in saved:
                 out.append(leaf)
                 continue
             got = saved.get(k)
-            if got is None or got.shape != want.shape or got.dtype != want.dtype:
+            if got is None or got.shape != want_shape or got.dtype != want_dtype:
                 found = "missing" if got is None else f"{got.dtype}{list(got.shape)}"
                 raise UserError(f"{self.dir / str(step)}: array {k} is {found}, this config expects "
-                                f"{want.dtype}{list(want.shape)} (different network sizes, num_envs or env?)")
+                                f"{want_dtype}{list(want_shape)} (different network sizes, num_envs or env?)")
             out.append(jax.random.wrap_key_data(got) if _is_key(leaf) else got)
         return jax.tree_util.tree_unflatten(treedef, out), meta
 

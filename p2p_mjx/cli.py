@@ -13,6 +13,7 @@ import sys
 # subcommand -> module with `add_arguments(parser)` and `run(args)`
 COMMANDS = {
     "train": ("p2p_mjx.train_cli", "train a policy with PPO (gin-configured, resumable)"),
+    "sweep": ("p2p_mjx.sweep_cli", "train K reward-weight variants in one vmapped program"),
     "export": ("p2p_mjx.export", "export a run's actor to a standalone .npz policy"),
     "plot": ("p2p_mjx.plotting", "plot a run's learning curves to PNG"),
     "eval": ("p2p_mjx.eval_cli", "evaluate a policy with the paper's protocols (MJX)"),
@@ -61,6 +62,7 @@ def main(argv=None) -> int:
         if "--video" in argv:  # offscreen GL: MuJoCo reads MUJOCO_GL when it first renders
             os.environ.setdefault("MUJOCO_GL", "egl")
     args = build_parser(argv[0] if argv else None).parse_args(argv)
+    args._argv = argv  # the command line as given (reports record it)
     try:
         rc = importlib.import_module(args._module).run(args)
     except _user_errors() as e:

@@ -136,6 +136,7 @@ class RandomizationConfig(_Validated):
 class RewardWeights(_Validated):
     """Reward coefficients w_i of REFERENCE.md §7 (stage-1 values). Total = dt * sum w_i r_i, >= 0."""
     position: float = 4.0
+    position_log: float = 4.0  # the log term of §7's position reward, split out (= position's weight)
     velocity: float = 6.0
     heading: float = 5.0
     yaw_rate: float = 5.0

@@ -79,7 +79,8 @@ class P2PEnv:
             self.mj_model.opt.iterations = cfg.solver_iterations
         if cfg.ls_iterations:
             self.mj_model.opt.ls_iterations = cfg.ls_iterations
-        self.mx = mjx.put_model(self.mj_model)
+        # MJX's default device is jax.devices()[0]: another process's device in a multi-process run
+        self.mx = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
         self.script_len = script_len
         s = self.spec
         self.q_default = jnp.asarray(s.default_qpos, jnp.float32)
@@ -102,7 +103,7 @@ class P2PEnv:
 
     def _contacts_by_foot(self):
         """Which contact slots belong to which foot (MJX's contact list has a static layout)."""
-        d = jax.jit(mjx.forward)(self.mx, mjx.make_data(self.mx))
+        d = jax.jit(mjx.forward)(self.mx, mjx.make_data(self.mx, device=jax.local_devices()[0]))
         geoms = np.asarray(d._impl.contact.geom)
         feet = self.spec.foot_geom_ids
         ids = [np.nonzero((geoms == f).any(axis=1))[0] for f in feet]
@@ -152,6 +153,12 @@ class P2PEnv:
 
     # ------------------------------------------------------------------------------------ step
     def step(self, state: State, action: jax.Array, weights: dict) -> State:
+        return self.step_with_context(state, action, weights)[0]
+
+    def step_with_context(self, state: State, action: jax.Array, weights: dict) -> tuple[State, rewards.RewardContext]:
+        """`step`, also returning the step's RewardContext (what every reward term read): log it
+        over a rollout and `rewards.compute(ctx, other_weights, dt)` re-scores the same rollout under
+        other coefficients (p2p_mjx.analysis, notebooks/reward_terms.ipynb)."""
         cfg, s = self.cfg, self.spec
         key, k_act, k_frc, k_push, k_cmd, k_obs = jax.random.split(state.key, 6)
         a = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
@@ -221,7 +228,7 @@ class P2PEnv:
                             info={"truncation": truncation.astype(jnp.float32), "steps": steps,
                                   "fell": fell.astype(jnp.float32)})
         new = self._update_targets(new, meas)
-        return self._observe(new, meas, k_obs)
+        return self._observe(new, meas, k_obs), ctx
 
     # ------------------------------------------------------------------------------- physics
     def _push(self, state: State, key):

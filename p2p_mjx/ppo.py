@@ -21,7 +21,8 @@ PPOConfig.init_action_std — RSL-RL's Gaussian policy, which the reference trai
 actions at EnvConfig.action_clip. The deterministic action is the mean (Brax's `mode`; identity
 post-processing for `normal`).
 
-Data parallelism. `jax.shard_map` over a 1-D mesh of all local devices (axis "d"): each device steps
+Data parallelism. `jax.shard_map` over a 1-D mesh of all devices (axis "d"; all processes' devices in
+a multi-process run, distributed.py): each device steps
 num_envs / D robots, minibatches are formed from its own robots (num_envs / (D * num_minibatches)
 trajectories each), gradients, the KL that drives the learning rate, the normalizer statistics and
 all metrics are averaged over devices, so every replica of the parameters stays identical and the
@@ -114,7 +115,9 @@ def adapt_learning_rate(lr, kl, cfg: PPOConfig):
 
 
 def make_mesh(devices=None) -> Mesh:
-    return Mesh(np.asarray(devices if devices is not None else jax.local_devices()), (AXIS,))
+    """1-D mesh over `devices`, default all devices of all processes (`jax.devices()`: the local ones
+    in a single-process run; every process's after `jax.distributed.initialize`, see distributed.py)."""
+    return Mesh(np.asarray(devices if devices is not None else jax.devices()), (AXIS,))
 
 
 def check_batch(cfg: PPOConfig, num_devices: int) -> int:
@@ -150,19 +153,38 @@ def init_train_state(env, cfg: PPOConfig, mesh: Mesh, key=None) -> TrainState:
     normalizer = running_statistics.init_state(
         {k: jnp.zeros((n,), jnp.float32) for k, n in env.observation_size.items()})
     robots = NamedSharding(mesh, P(AXIS))
-    reset = _cached(env, ("reset", mesh), lambda: jax.jit(jax.vmap(env.reset), out_shardings=robots))
-    env_state = reset(jax.random.split(k_env, cfg.num_envs))
-    zeros = lambda: jax.device_put(jnp.zeros(cfg.num_envs), robots)  # noqa: E731  (distinct buffers: donated)
+
+    def reset_all(keys):  # each device resets only its own robots; two distinct zero buffers (donated)
+        return jax.vmap(env.reset)(keys), jnp.zeros(keys.shape[0]), jnp.zeros(keys.shape[0])
+
+    reset = _cached(env, ("reset", mesh), lambda: jax.jit(reset_all, out_shardings=robots))
+    # host keys: the same input on every process of a multi-process run (the jit's replicated input)
+    env_state, ep_return, ep_length = reset(np.asarray(jax.random.split(k_env, cfg.num_envs)))
     ts = TrainState(params=params, opt_state=make_optimizer(cfg).init(params), normalizer=normalizer,
-                    env_state=env_state, ep_return=zeros(), ep_length=zeros(), key=key, update=jnp.int32(0))
+                    env_state=env_state, ep_return=ep_return, ep_length=ep_length, key=key,
+                    update=jnp.int32(0))
     return place(ts, mesh)
 
 
 def place(ts: TrainState, mesh: Mesh) -> TrainState:
     """Put a (fresh or restored, numpy or jax) state on the mesh with strong dtypes, so the step's
-    input signature equals its output's and the step compiles once."""
-    ts = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), ts)
-    return jax.device_put(ts, state_shardings(mesh, ts))
+    input signature equals its output's and the step compiles once.
+
+    Multi-process: arrays already global (sharded over all processes' devices) are resharded by
+    `device_put` if needed; host / process-local values -- which every process holds in full and
+    identical (same seed, or the same checkpoint read by every process) -- become global arrays
+    with `jax.make_array_from_callback`, each process filling only its own devices' shards."""
+    if jax.process_count() == 1:
+        ts = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), ts)
+        return jax.device_put(ts, state_shardings(mesh, ts))
+
+    def put(x, sharding):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return x if x.sharding == sharding else jax.device_put(x, sharding)
+        host = np.asarray(jnp.asarray(x))  # canonical (x64-off) strong dtype, values on host
+        return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
+
+    return jax.tree.map(put, ts, state_shardings(mesh, ts))
 
 
 def make_train_step(env, cfg: PPOConfig, mesh: Mesh):

@@ -92,10 +92,18 @@ def _moving(c):
 
 @term
 def position(c):
+    """Tracking of the moving target p_hat. REFERENCE.md's position reward is this + `position_log`
+    (same weight by default); the log term has its own weight so it can be ablated alone."""
     e = _n(c.p_hat - c.p)
+    return (jnp.exp(-10 * e) - 0.5 * e) * _moving(c)
+
+
+@term
+def position_log(c):
+    """The log term of the position reward: -1.3 log(clip(2 |p_end - p|, 1e-3, 1) + 1e-5), >= 0, grows
+    sharply within 0.5 m of the period's end point (pulls the final pose onto it)."""
     e_end = _n(c.p_end - c.p)
-    r = jnp.exp(-10 * e) - 0.5 * e - 1.3 * jnp.log(jnp.clip(2 * e_end, 1e-3, 1.0) + 1e-5)
-    return r * _moving(c)
+    return -1.3 * jnp.log(jnp.clip(2 * e_end, 1e-3, 1.0) + 1e-5) * _moving(c)
 
 
 @term

@@ -27,6 +27,10 @@ to rest). Errors (x, y in the start pose's frame, heading) = final - target; als
 of the period itself. Steps = foot touch-downs (rising edges of foot-floor normal force > 5 N after at
 least 20 ms in the air, sampled every 2 ms) during the command's period. A fall (base below 0.6 m, tilt over 1 rad, or a
 leg link near the ground, as in training) ends the rollout.
+
+Trace (result["trace"]): at every policy tick the state the controller saw at that tick (time t =
+k ms, before the tick's physics step; at a command's first tick this is its start pose), then one
+last entry with the final state (the rest pose of the last command, or the state at a fall).
 """
 from __future__ import annotations
 
@@ -336,24 +340,28 @@ def run_sim2sim(policy, script: CommandScript, cfg: EnvConfig = EnvConfig(), opt
             cur += 1
             if cur < n_cmd:
                 starts[cur] = pose
-        d.ctrl[:] = tau
-        mujoco.mj_step(m, d)
-        if k % 2 == 1 and gt.touchdowns(d) and 0 <= cur < n_cmd:  # contacts every 2 ms, as in training
-            steps[cur] += 1
-        if policy_tick:
+        if policy_tick:  # the state at time k * TICK_DT, which the controller just saw (= starts[cur] at a shift)
             trace["t"].append(k * TICK_DT)
             trace["x"].append(float(d.qpos[0]))
             trace["y"].append(float(d.qpos[1]))
             trace["yaw"].append(gt.yaw)
             trace["cmd"].append(cur)
+        d.ctrl[:] = tau
+        mujoco.mj_step(m, d)
+        if k % 2 == 1 and gt.touchdowns(d) and 0 <= cur < n_cmd:  # contacts every 2 ms, as in training
+            steps[cur] += 1
+        if policy_tick:
             if gt.fell(d):
                 fell_at, fell_cmd = (k + 1) * TICK_DT, cur
                 break
         if renderer is not None and k % frame_every == 0:
             frames.append(_render(renderer, d))
     wall = time.perf_counter() - wall0
+    n_policy = len(trace["t"])
     gt.update_yaw(d)
     final_pose = _pose(d, gt)
+    for key, v in zip(("t", "x", "y", "yaw", "cmd"), ((k + 1) * TICK_DT, *final_pose.tolist(), cur)):
+        trace[key].append(v)  # the trace ends with the final (rest) state
     if fell_at is None and 0 <= cur < n_cmd and ends[cur] is None:
         ends[cur] = final_pose
 
@@ -384,8 +392,8 @@ def run_sim2sim(policy, script: CommandScript, cfg: EnvConfig = EnvConfig(), opt
         "mean_abs_error": ({a: float(np.mean([abs(r["error"][a]) for r in moves])) for a in ("x", "y", "heading")}
                            if moves else None),
         "mean_position_error": float(np.mean([r["position_error"] for r in moves])) if moves else None,
-        "sim_time_s": len(trace["t"]) * ctrl.dt, "wall_time_s": wall,
-        "real_time_factor": (len(trace["t"]) * ctrl.dt) / wall if wall > 0 else None,
+        "sim_time_s": n_policy * ctrl.dt, "wall_time_s": wall,
+        "real_time_factor": (n_policy * ctrl.dt) / wall if wall > 0 else None,
     }
     out = {"script": script.source, "warnings": list(script.warnings), "summary": summary, "commands": results,
            "trace": trace, "options": {**dataclasses.asdict(opts), "timestep": TICK_DT,

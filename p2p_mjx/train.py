@@ -6,6 +6,13 @@ checkpoints (params, optimizer state incl. the adaptive learning rate, normalize
 key, update counter) and the logs. Time-limited jobs use `max_minutes`: the run stops after the update
 that crosses the limit and checkpoints. A NaN/inf in the loss or the parameters stops the run before
 anything is written, so the last checkpoint on disk stays the last good state.
+
+Multi-process runs (`p2p-mjx train --distributed`, distributed.py) call the same `train(...)` in
+every process: robots are sharded over all processes' devices, everything else is replicated, and
+only process 0 writes files (config, checkpoints, metrics.csv, TensorBoard, progress bar).
+Checkpoints gather the sharded env states to host on every process (a collective) and process 0
+saves them; on resume every process reads the checkpoint (the run directory must be readable by
+all processes).
 """
 from __future__ import annotations
 
@@ -20,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from p2p_mjx import ppo
+from p2p_mjx import distributed, ppo
 from p2p_mjx.checkpoint import Checkpointer, load_config, save_config
 from p2p_mjx.cli import UserError
 from p2p_mjx.config import EnvConfig, PPOConfig, config_hash
@@ -114,6 +121,7 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     """
     run_dir = pathlib.Path(run_dir)
     ckpt_root = run_dir / "checkpoints"
+    writer = distributed.is_writer()  # process 0 (always, in a single-process run)
     if resume:
         if env_cfg is not None or ppo_cfg is not None:
             raise UserError("--resume continues with the run's saved config; drop --gin/--gin_param")
@@ -124,7 +132,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
         env_cfg, ppo_cfg = env_cfg or EnvConfig(), ppo_cfg or PPOConfig()
         if ckpt_root.is_dir() and any(ckpt_root.iterdir()):
             raise UserError(f"{run_dir}: already holds checkpoints; pass --resume to continue it or use a new --run_dir")
-        run_dir.mkdir(parents=True, exist_ok=True)
+        if writer:
+            run_dir.mkdir(parents=True, exist_ok=True)
     target = int(num_updates if num_updates is not None else ppo_cfg.num_updates)
     env = env if env is not None else make_env(env_cfg)
     weights = _weights(env) if weights is None else weights
@@ -133,7 +142,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     steps_per_update = ppo_cfg.num_envs * ppo_cfg.unroll_length
 
     ts = ppo.init_train_state(env, ppo_cfg, mesh)
-    ckpt = Checkpointer(run_dir)
+    # the other processes of a multi-process run never write; they read the checkpoint to resume
+    ckpt = Checkpointer(run_dir) if writer else (Checkpointer(run_dir, read_only=True) if resume else None)
     wall0 = 0.0
     if resume:
         if ckpt.latest_step() is None:
@@ -144,25 +154,31 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
         ts = ppo.place(ts, mesh)
         wall0 = float(meta.get("wall_s", 0.0))
     else:
-        save_config(run_dir, env_cfg, ppo_cfg, observation_size=dict(env.observation_size),
-                    action_size=int(env.action_size), init_from=str(init_from) if init_from else None)
+        if writer:
+            save_config(run_dir, env_cfg, ppo_cfg, observation_size=dict(env.observation_size),
+                        action_size=int(env.action_size), init_from=str(init_from) if init_from else None)
         if init_from is not None:
             ts = _init_from(ts, pathlib.Path(init_from), env, ppo_cfg, mesh)
     update = int(ts.update)
 
     step_fn = ppo.make_train_step(env, ppo_cfg, mesh)
-    logs = _Logs(run_dir, update, update * steps_per_update, tensorboard)
+    logs = _Logs(run_dir, update, update * steps_per_update, tensorboard) if writer else None
     bar = None
-    if progress:
+    if progress and writer:
         from tqdm.auto import tqdm
         bar = tqdm(total=target, initial=update, unit="upd", dynamic_ncols=True)
     t_start = time.monotonic()
     deadline = t_start + 60.0 * max_minutes if max_minutes else math.inf
     history, stopped = [], "done"
     t_last, u_last = None, update  # steps/s measured after the first (compiling) update
+    check_deadline = bool(max_minutes)
 
     def save(u):
         tree = ts if ppo_cfg.checkpoint_env_state else ts.replace(env_state=None, ep_return=None, ep_length=None)
+        # every process: the sharded env states are gathered across processes (a collective)
+        tree = distributed.to_host(tree)
+        if not writer:
+            return
         ckpt.save(u, tree, {"env_state": ppo_cfg.checkpoint_env_state, "update": u, "env_steps": u * steps_per_update, "config_hash": config_hash(env_cfg, ppo_cfg),
                           "wall_s": wall0 + time.monotonic() - t_start})
 
@@ -171,8 +187,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
             ts, m = step_fn(ts, weights)
             m = jax.device_get(m)
             update += 1
-            if not m["finite"] > 0:
-                last = ckpt.latest_step()
+            if not m["finite"] > 0:  # replicated: every process stops at the same update
+                last = ckpt.latest_step() if ckpt is not None else None
                 where = f"last good checkpoint: {ckpt.dir / str(last)}" if last is not None else "no checkpoint written"
                 raise TrainingDiverged(
                     f"NaN/inf in the loss or parameters at update {update} of {run_dir}; stopped without saving "
@@ -182,12 +198,14 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
                 t_last, u_last, sps = now, update, float("nan")
             else:
                 sps = (update - u_last) * steps_per_update / max(now - t_last, 1e-9)
-            timed_out = now >= deadline
+            # one decision for all processes (process 0's clock), else one would stop and the rest hang
+            timed_out = distributed.agree(now >= deadline) if check_deadline else False
             if update % ppo_cfg.log_every == 0 or update == target or timed_out or update == 1:
                 row = {"update": update, "env_steps": update * steps_per_update,
                        "wall_s": round(wall0 + now - t_start, 3), "env_steps_per_s": sps,
                        **{k: float(v) for k, v in m.items() if k != "finite"}}
-                logs.write(row)
+                if logs is not None:
+                    logs.write(row)
                 history.append(row)
                 if bar is not None:
                     bar.set_postfix({"sps": f"{sps:.3g}", **{n: f"{row[k]:.3g}" for k, n in _BAR.items() if k in row}},
@@ -202,7 +220,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     finally:
         if bar is not None:
             bar.close()
-        logs.close()
+        if logs is not None:
+            logs.close()
     return TrainResult(run_dir, update, update * steps_per_update, stopped, history, ts if return_state else None)
 
 
@@ -218,7 +237,7 @@ def _init_from(ts: ppo.TrainState, src: pathlib.Path, env, ppo_cfg: PPOConfig, m
     if d.get("observation_size") not in (None, dict(env.observation_size)):
         raise UserError(f"--init_from {src}: observation sizes {d['observation_size']} differ from the env's "
                         f"{dict(env.observation_size)}")
-    restored, _ = Checkpointer(src).restore(ts, prefixes=(".params", ".normalizer"))
+    restored, _ = Checkpointer(src, read_only=True).restore(ts, prefixes=(".params", ".normalizer"))
     params = jax.tree.map(np.asarray, restored.params)
     ts = ts.replace(params=params, normalizer=restored.normalizer,
                     opt_state=ppo.make_optimizer(ppo_cfg).init(params))

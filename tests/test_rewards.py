@@ -23,11 +23,15 @@ A = jnp.array
 C0 = (1 / 320) / (2 * (1 / 320 + 1 / 160 + 2 / 396 + 2 / 58.5))
 
 CASES = {  # term: [(overrides, expected, hand computation)]
-    "position": [
-        (dict(p_hat=A([0.1, 0.0]), p_end=A([0.3, 0.4])),
-         e(-1.0) - 0.05 - 1.3 * np.log(1.0 + 1e-5)),  # e = 0.1, e_end = 0.5 -> clip(1.0) = 1
-        (dict(), 1.0 - 1.3 * np.log(1e-3 + 1e-5)),  # at the end point: clip(0) -> 1e-3: 1 + 8.96715
+    "position": [  # REFERENCE.md's position reward = position + position_log (equal weights)
+        (dict(p_hat=A([0.1, 0.0]), p_end=A([0.3, 0.4])), e(-1.0) - 0.05),  # e = 0.1
+        (dict(), 1.0),
         (dict(p_hat=A([0.1, 0.0]), standing=1.0), 0.0)],  # gated off while standing
+    "position_log": [
+        (dict(p_hat=A([0.1, 0.0]), p_end=A([0.3, 0.4])), -1.3 * np.log(1.0 + 1e-5)),  # e_end = 0.5 -> clip(1.0)
+        (dict(p_end=A([0.1, 0.0])), -1.3 * np.log(0.2 + 1e-5)),  # e_end = 0.1 -> 2 e_end = 0.2
+        (dict(), -1.3 * np.log(1e-3 + 1e-5)),  # at the end point: clip(0) -> 1e-3: 8.96715
+        (dict(p_end=A([0.1, 0.0]), standing=1.0), 0.0)],  # gated off while standing
     "velocity": [  # norms of the 3 rows: 0.3, 0.4, 0 -> m = 0.7 / 3
         (dict(vdes_hist=A([[0.5, 0.0]] * 3), vmeas_hist=A([[0.2, 0.0], [0.5, 0.4], [0.5, 0.0]])),
          e(-20 * 0.7 / 3) - 0.7 * 0.7 / 3),
@@ -109,7 +113,7 @@ def test_term(name, i):
 
 def test_registry_matches_weights():
     assert set(rewards.REWARDS) == {f.name for f in dataclasses.fields(RewardWeights)}
-    assert len(rewards.REWARDS) == 30
+    assert len(rewards.REWARDS) == 31  # REFERENCE.md's 30, the position reward split in two
 
 
 def test_weight_signs_stage1():

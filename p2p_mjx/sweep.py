@@ -1,0 +1,383 @@
+"""Reward-weight sweeps: K variants trained in ONE jitted program (vmap over train state and weights).
+
+Reward weights are data (a dict of scalars passed into `ppo.make_train_step`'s step), so K weight
+settings are K rows of one stacked pytree, and `jax.vmap(step)` over (stacked TrainState, stacked
+weights) trains all K at once: one compilation, one program per update, whatever K is.
+
+Each variant k is exactly the single run `train(..., weights=weight_list[k])` with
+`PPOConfig.seed = seeds[k]`: its TrainState is `ppo.init_train_state` with `PRNGKey(seeds[k])` (own
+networks, robots and key stream), and vmap does not mix rows (tests/test_sweep.py pins this to float
+tolerance).
+
+Variants (`grid`):
+  * mode "product" (default): the cartesian product of the `--vary` lists, first name slowest;
+  * mode "zip": the lists are read side by side (equal lengths), variant i takes the i-th value of each;
+  then each setting is repeated for every seed in `seeds` (seed fastest), K = settings x seeds.
+
+Output (`train_sweep(..., run_dir=DIR)`): DIR/sweep.json (variants: name, weights that changed, seed,
+directory, state) and one ordinary run directory per variant, DIR/<name>/: config.json (the resolved
+config, its RewardWeights = the variant's weights, its seed = the variant's), metrics.csv (train.py's
+columns) and checkpoints/<update>/ with params, optimizer and normalizer but no env states (like
+PPOConfig.checkpoint_env_state=False). So `p2p-mjx export DIR/<name> --out x.npz`, `p2p-mjx plot` and
+`p2p-mjx train --resume --run_dir DIR/<name>` (continues that variant alone, fresh episodes) work on
+it unchanged, and `evaluate.single_p2p` evaluates the export.
+
+A variant whose loss or parameters turn NaN/inf is marked diverged at that update: its last good
+checkpoint stays, it writes nothing more, and the others continue.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import pathlib
+import re
+import time
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from p2p_mjx.config import ConfigError, EnvConfig, PPOConfig, RewardWeights, config_hash
+
+SWEEP_JSON = "sweep.json"
+_FIELDS = tuple(f.name for f in dataclasses.fields(RewardWeights))
+
+
+# ------------------------------------------------------------------------------ weight settings
+def parse_vary(spec: str) -> tuple[str, list[float]]:
+    """'position=0,4' or 'RewardWeights.position=0,4' -> ('position', [0.0, 4.0])."""
+    if "=" not in spec:
+        raise ConfigError(f"--vary {spec!r}: expected NAME=v1,v2,... (NAME a RewardWeights field)")
+    name, vals = spec.split("=", 1)
+    name = name.strip()
+    if name.startswith("RewardWeights."):
+        name = name[len("RewardWeights."):]
+    if name not in _FIELDS:
+        close = [f for f in _FIELDS if f.startswith(name[:3])] if name else []
+        raise ConfigError(f"--vary {spec!r}: {name!r} is not a RewardWeights field"
+                          + (f" (did you mean {', '.join(close)}?)" if close else f"; fields: {', '.join(_FIELDS)}"))
+    try:
+        values = [float(v) for v in vals.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--vary {spec!r}: values must be numbers separated by commas") from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"--vary {spec!r}: give at least one finite value")
+    return name, values
+
+
+def grid(base: RewardWeights, vary: Sequence[tuple[str, Sequence[float]]], mode: str = "product"
+         ) -> list[tuple[str, RewardWeights]]:
+    """(label, RewardWeights) per setting: `base` with the varied fields replaced (see module doc)."""
+    names = [n for n, _ in vary]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--vary: a field is given twice ({names})")
+    lists = [list(v) for _, v in vary]
+    if mode == "product":
+        combos = list(itertools.product(*lists))
+    elif mode == "zip":
+        if len({len(v) for v in lists}) > 1:
+            raise ConfigError(f"--mode zip: every --vary list needs the same length, got "
+                              f"{dict(zip(names, map(len, lists)))}")
+        combos = list(zip(*lists))
+    else:
+        raise ConfigError(f"--mode {mode!r}: expected 'product' or 'zip'")
+    out = []
+    for c in combos:
+        changes = dict(zip(names, c))
+        label = "_".join(f"{n}={v:g}" for n, v in changes.items()) or "base"
+        out.append((label, dataclasses.replace(base, **changes)))
+    return out
+
+
+def as_weights(w) -> dict:
+    """RewardWeights or dict -> {name: float32 scalar} (strong dtypes: the step compiles once)."""
+    d = w.as_dict() if isinstance(w, RewardWeights) else dict(w)
+    return {k: jnp.asarray(v, jnp.float32) for k, v in d.items()}
+
+
+def stack(trees: Sequence):
+    """K pytrees of the same structure -> one pytree with a leading K axis."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def unstack(tree, k: int):
+    """Row k of a stacked pytree (None leaves stay None)."""
+    return jax.tree.map(lambda x: x[k], tree)
+
+
+# ------------------------------------------------------------------------------ the program
+def _stacked_shardings(mesh, ts):
+    """As ppo.state_shardings with a leading (unsharded) variant axis: robots P(None, d)."""
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    from p2p_mjx import ppo
+    spec = ppo._specs(True)
+
+    def to_stacked(s):
+        return P(None, *s)
+    return jax.tree.map(lambda s, sub: jax.tree.map(lambda _: NamedSharding(mesh, to_stacked(s)), sub),
+                        spec, ts, is_leaf=lambda x: isinstance(x, P))
+
+
+def init_stacked(env, cfg: PPOConfig, mesh, seeds: Sequence[int]):
+    """K fresh TrainStates (variant k: `ppo.init_train_state` with PRNGKey(seeds[k])), stacked."""
+    from p2p_mjx import ppo
+    states = [ppo.init_train_state(env, cfg, mesh, key=jax.random.PRNGKey(int(s))) for s in seeds]
+    ts = stack([jax.device_get(s) for s in states])
+    ts = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), ts)
+    return jax.device_put(ts, _stacked_shardings(mesh, ts))
+
+
+def make_sweep_step(env, cfg: PPOConfig, mesh):
+    """`step(stacked_ts, stacked_weights) -> (stacked_ts, metrics of shape (K,))`, jitted, ts donated.
+
+    It is `jax.vmap` of `ppo.make_train_step`'s step: the same update, batched over variants."""
+    from p2p_mjx import ppo
+    single = ppo.make_train_step(env, cfg, mesh)
+    step_cfg = dataclasses.replace(cfg, num_updates=0, seed=0, checkpoint_every=1, log_every=1)
+    return ppo._cached(env, ("sweep_step", step_cfg, mesh),
+                       lambda: jax.jit(jax.vmap(single), donate_argnums=0))
+
+
+# ------------------------------------------------------------------------------ training
+@dataclasses.dataclass
+class Variant:
+    name: str
+    weights: dict  # RewardWeights.as_dict() of this variant
+    seed: int
+    run_dir: pathlib.Path | None
+    history: list = dataclasses.field(default_factory=list)  # logged rows (metrics.csv rows)
+    diverged_at: int | None = None
+
+
+@dataclasses.dataclass
+class SweepResult:
+    run_dir: pathlib.Path | None
+    update: int
+    env_steps: int  # per variant
+    wall_s: float  # whole sweep, compile included
+    variants: list[Variant]
+    state: object | None = None  # stacked TrainState (return_state=True)
+
+    def params(self, k: int):
+        """Variant k's PPONetworkParams (needs return_state=True)."""
+        return unstack(self.state.params, k)
+
+
+def _labels(weight_list, names):
+    if names is not None:
+        if len(names) != len(weight_list):
+            raise ConfigError(f"train_sweep: {len(names)} names for {len(weight_list)} variants")
+        names = list(names)
+    else:
+        names = [f"v{k}" for k in range(len(weight_list))]
+    bad = [n for n in names if not re.fullmatch(r"[A-Za-z0-9_.=+-]+", n)]
+    if bad or len(set(names)) != len(names):
+        raise ConfigError(f"train_sweep: variant names must be unique and file-name safe, got {names}")
+    return names
+
+
+def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, num_updates: int | None = None,
+                seeds: Sequence[int] | None = None, *, run_dir=None, names: Sequence[str] | None = None,
+                env=None, progress: bool = True, return_state: bool = False) -> SweepResult:
+    """Train K = len(weight_list) variants in one vmapped program; see the module docstring.
+
+    weight_list: RewardWeights (or complete {term: value} dicts), one per variant. seeds: one int per
+    variant (default: PPOConfig.seed for all: common random numbers, variants differ only in weights).
+    run_dir: where per-variant run directories go (None: nothing is written; histories returned).
+    env: inject an env with P2PEnv's contract (tests); default `train.make_env(env_cfg)`.
+    """
+    from p2p_mjx import ppo
+    from p2p_mjx.checkpoint import Checkpointer, save_config
+    from p2p_mjx.cli import UserError
+    from p2p_mjx.train import _Logs, make_env
+
+    K = len(weight_list)
+    if K == 0:
+        raise ConfigError("train_sweep: no variants")
+    seeds = [int(ppo_cfg.seed)] * K if seeds is None else [int(s) for s in seeds]
+    if len(seeds) != K:
+        raise ConfigError(f"train_sweep: {len(seeds)} seeds for {K} variants")
+    names = _labels(weight_list, names)
+    target = int(num_updates if num_updates is not None else ppo_cfg.num_updates)
+    env = env if env is not None else make_env(env_cfg)
+    wdicts = [w.as_dict() if isinstance(w, RewardWeights) else {k: float(v) for k, v in dict(w).items()}
+              for w in weight_list]
+    keys = set(env.default_weights())
+    for n, w in zip(names, wdicts):
+        if set(w) != keys:
+            raise ConfigError(f"train_sweep: variant {n}: weights {sorted(set(w) ^ keys)} differ from the env's terms")
+    weights = jax.device_put(stack([as_weights(w) for w in wdicts]))
+
+    mesh = ppo.make_mesh()
+    ppo.check_batch(ppo_cfg, mesh.size)
+    steps_per_update = ppo_cfg.num_envs * ppo_cfg.unroll_length
+    run_dir = pathlib.Path(run_dir) if run_dir is not None else None
+    variants = []
+    for n, w, s in zip(names, wdicts, seeds):
+        vdir = run_dir / n if run_dir is not None else None
+        variants.append(Variant(n, w, s, vdir))
+    logs, ckpts, cfgs = [], [], []
+    if run_dir is not None:
+        for v in variants:
+            if (v.run_dir / "checkpoints").is_dir() and any((v.run_dir / "checkpoints").iterdir()):
+                raise UserError(f"{v.run_dir}: already holds checkpoints; use a new --run_dir")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        for v in variants:
+            v.run_dir.mkdir(parents=True, exist_ok=True)
+            ecfg = dataclasses.replace(env_cfg, rewards=RewardWeights(**v.weights)) if set(v.weights) == set(_FIELDS) else env_cfg
+            pcfg = dataclasses.replace(ppo_cfg, seed=v.seed, checkpoint_env_state=False)
+            cfgs.append((ecfg, pcfg))
+            save_config(v.run_dir, ecfg, pcfg, observation_size=dict(env.observation_size),
+                        action_size=int(env.action_size), sweep=str(run_dir))
+            logs.append(_Logs(v.run_dir, 0, 0, tensorboard=False))
+            ckpts.append(Checkpointer(v.run_dir))
+        _write_manifest(run_dir, env_cfg, ppo_cfg, variants, 0, target)
+
+    ts = init_stacked(env, ppo_cfg, mesh, seeds)
+    step_fn = make_sweep_step(env, ppo_cfg, mesh)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=target, unit="upd", dynamic_ncols=True, desc=f"sweep K={K}")
+    t0 = time.monotonic()
+    t_last = u_last = None
+    update = 0
+
+    def save(u):
+        host = jax.device_get(ts.replace(env_state=None, ep_return=None, ep_length=None))
+        for k, v in enumerate(variants):
+            if v.diverged_at is not None or not ckpts:
+                continue
+            ecfg, pcfg = cfgs[k]
+            ckpts[k].save(u, unstack(host, k), {"env_state": False, "update": u, "env_steps": u * steps_per_update,
+                                                "config_hash": config_hash(ecfg, pcfg),
+                                                "wall_s": time.monotonic() - t0, "sweep_variant": k})
+
+    try:
+        while update < target:
+            ts, m = step_fn(ts, weights)
+            m = jax.device_get(m)
+            update += 1
+            now = time.monotonic()
+            if t_last is None:
+                t_last, u_last, sps = now, update, float("nan")
+            else:
+                sps = K * (update - u_last) * steps_per_update / max(now - t_last, 1e-9)
+            finite = np.asarray(m["finite"]) > 0
+            newly = [k for k, v in enumerate(variants) if v.diverged_at is None and not finite[k]]
+            for k in newly:
+                variants[k].diverged_at = update
+            log = update % ppo_cfg.log_every == 0 or update == target or update == 1
+            if log:
+                for k, v in enumerate(variants):
+                    if v.diverged_at is not None:
+                        continue
+                    row = {"update": update, "env_steps": update * steps_per_update, "wall_s": round(now - t0, 3),
+                           "env_steps_per_s": sps,  # all K variants together
+                           **{n: float(x[k]) for n, x in m.items() if n != "finite"}}
+                    v.history.append(row)
+                    if logs:
+                        logs[k].write(row)
+            if update % ppo_cfg.checkpoint_every == 0 or update == target:
+                save(update)
+            if run_dir is not None and (newly or update == target):
+                _write_manifest(run_dir, env_cfg, ppo_cfg, variants, update, target)
+            if bar is not None:
+                bar.update(1)
+                alive = [k for k, v in enumerate(variants) if v.diverged_at is None]
+                if "reward/total" in m and alive:
+                    bar.set_postfix({"sps": f"{sps:.3g}", "rew": " ".join(f"{m['reward/total'][k]:.3g}" for k in alive)},
+                                    refresh=False)
+            if all(v.diverged_at is not None for v in variants):
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+        for lg in logs:
+            lg.close()
+    return SweepResult(run_dir, update, update * steps_per_update, time.monotonic() - t0, variants,
+                       ts if return_state else None)
+
+
+def _write_manifest(run_dir: pathlib.Path, env_cfg, ppo_cfg, variants, update, target):
+    base = env_cfg.rewards.as_dict()
+    d = {"update": update, "num_updates": target, "config_hash": config_hash(env_cfg, ppo_cfg),
+         "variants": [{"name": v.name, "dir": v.name, "seed": v.seed,
+                       "changed": {k: x for k, x in v.weights.items() if base.get(k) != x},
+                       "diverged_at": v.diverged_at} for v in variants]}
+    tmp = run_dir / (SWEEP_JSON + ".tmp")
+    tmp.write_text(json.dumps(d, indent=2))
+    tmp.replace(run_dir / SWEEP_JSON)
+
+
+def read_sweep(run_dir) -> dict:
+    """sweep.json of a sweep directory, each variant's `dir` made absolute."""
+    from p2p_mjx.cli import UserError
+    p = pathlib.Path(run_dir) / SWEEP_JSON
+    if not p.is_file():
+        raise UserError(f"{run_dir}: not a sweep directory (no {SWEEP_JSON})")
+    d = json.loads(p.read_text())
+    for v in d["variants"]:
+        v["dir"] = str(pathlib.Path(run_dir) / v["dir"])
+    return d
+
+
+def ablation_settings(base: RewardWeights, drop: Sequence[str], include_base: bool = True
+                      ) -> list[tuple[str, RewardWeights]]:
+    """(label, weights): the base setting and one setting per term in `drop` with that weight set to 0."""
+    out = [("base", base)] if include_base else []
+    for n in drop:
+        if n not in _FIELDS:
+            raise ConfigError(f"ablation: {n!r} is not a RewardWeights field")
+        out.append((f"no_{n}", dataclasses.replace(base, **{n: 0.0})))
+    return out
+
+
+# ------------------------------------------------------------------------------ reading back
+def read_histories(run_dir) -> dict[str, list[dict]]:
+    """name -> metrics.csv rows (floats) of every variant of a sweep directory."""
+    import csv
+    out = {}
+    for v in read_sweep(run_dir)["variants"]:
+        p = pathlib.Path(v["dir"]) / "metrics.csv"
+        rows = []
+        if p.is_file():
+            with p.open() as f:
+                rows = [{k: float(x) for k, x in r.items()} for r in csv.DictReader(f)]
+        out[v["name"]] = rows
+    return out
+
+
+def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int = 0, write: bool = True) -> dict:
+    """name -> `evaluate.single_p2p` result of each variant's exported policy (DIR/<name>/policy.npz).
+
+    Each variant is exported (as `p2p-mjx export`) and evaluated with the same seed (same
+    displacements and robots) under one env config: the variants' resolved config with its reward
+    weights reset to the defaults (rewards do not enter the protocol's errors; one config lets
+    evaluate's compiled rollout, cached per env config, serve every variant). Variants without a
+    checkpoint (diverged before the first) are skipped.
+    write: also evaluate.write(result, DIR/<name>/eval_single)."""
+    from p2p_mjx import evaluate
+    from p2p_mjx.checkpoint import Checkpointer, load_config
+    from p2p_mjx.export import export_policy
+    from p2p_mjx.policy_np import NumpyPolicy
+
+    out = {}
+    for v in read_sweep(run_dir)["variants"]:
+        d = pathlib.Path(v["dir"])
+        if not (d / "checkpoints").is_dir() or Checkpointer(d).latest_step() is None:
+            continue
+        npz = export_policy(d, d / "policy.npz")
+        env_cfg = dataclasses.replace(load_config(d)[0], rewards=RewardWeights())
+        res = evaluate.single_p2p(evaluate.jax_policy(NumpyPolicy.load(npz)), env_cfg, n_per_group=n_per_group,
+                                  durations=tuple(durations) if durations is not None else evaluate.DURATIONS,
+                                  seed=seed)
+        if write:
+            evaluate.write(res, d / "eval_single")
+        out[v["name"]] = res
+    return out

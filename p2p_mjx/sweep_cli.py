@@ -1,0 +1,73 @@
+"""`p2p-mjx sweep`: train K reward-weight variants of one config in one vmapped program.
+
+  p2p-mjx sweep --gin experiments/configs/smoke.gin --vary position_log=0,4 --vary stop=0,5 \
+      --run_dir runs/sweep1 [--mode product|zip] [--seeds 0,1] [--num_updates N]
+
+K = (settings of --vary: cartesian product, or zip) x (seeds). Each variant is written as an
+ordinary run directory RUN_DIR/<name>/ (export, plot, evaluate it like any run); RUN_DIR/sweep.json
+lists the variants. See p2p_mjx/sweep.py and docs/SWEEPS.md.
+"""
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gin", action="append", default=[], metavar="FILE",
+                   help="gin config file(s), e.g. experiments/configs/stage1.gin (repeatable)")
+    p.add_argument("--gin_param", action="append", default=[], metavar="K=V",
+                   help="extra gin binding, e.g. PPOConfig.num_envs=1024 (repeatable)")
+    p.add_argument("--vary", action="append", default=[], metavar="NAME=v1,v2,...",
+                   help="a RewardWeights field (position or RewardWeights.position) and its values (repeatable)")
+    p.add_argument("--mode", choices=("product", "zip"), default="product",
+                   help="combine several --vary lists as a cartesian product (default) or side by side")
+    p.add_argument("--seeds", metavar="S1,S2,...",
+                   help="run every setting once per seed (default: PPOConfig.seed only)")
+    p.add_argument("--run_dir", required=True, help="sweep directory: sweep.json + one run directory per variant")
+    p.add_argument("--num_updates", type=int, help="updates per variant (default: PPOConfig.num_updates)")
+    p.add_argument("--no_progress", action="store_true", help="no progress bar")
+
+
+def variants(env_cfg, vary_specs, mode: str, seeds_arg: str | None, default_seed: int):
+    """(names, RewardWeights list, seeds) of the CLI's variants (settings x seeds, seed fastest)."""
+    from p2p_mjx import sweep
+    from p2p_mjx.config import ConfigError
+    vary = [sweep.parse_vary(s) for s in vary_specs]
+    settings = sweep.grid(env_cfg.rewards, vary, mode)
+    if seeds_arg:
+        try:
+            seeds = [int(s) for s in seeds_arg.split(",") if s.strip()]
+        except ValueError:
+            raise ConfigError(f"--seeds {seeds_arg!r}: expected integers separated by commas") from None
+    else:
+        seeds = [default_seed]
+    names, ws, ss = [], [], []
+    for label, w in settings:
+        for s in seeds:
+            names.append(label if len(seeds) == 1 else f"{label}_seed={s}")
+            ws.append(w)
+            ss.append(s)
+    return names, ws, ss
+
+
+def run(args) -> int:
+    from p2p_mjx.cli import UserError
+    from p2p_mjx.config import load_gin
+
+    if not args.gin and not args.gin_param:
+        raise UserError("give a config: --gin experiments/configs/stage1.gin (or --gin_param K=V)")
+    if not args.vary:
+        raise UserError("give at least one --vary NAME=v1,v2,... (NAME a RewardWeights field)")
+    env_cfg, ppo_cfg = load_gin(args.gin, args.gin_param)
+    names, ws, seeds = variants(env_cfg, args.vary, args.mode, args.seeds, ppo_cfg.seed)
+    print(f"sweep: {len(names)} variants in one program: {', '.join(names)}")
+
+    from p2p_mjx.sweep import train_sweep  # jax import after argument checks: bad input fails fast
+    r = train_sweep(env_cfg, ppo_cfg, ws, args.num_updates, seeds, run_dir=args.run_dir, names=names,
+                    progress=not args.no_progress)
+    for v in r.variants:
+        last = v.history[-1] if v.history else {}
+        state = f"diverged at update {v.diverged_at}" if v.diverged_at else "finished"
+        print(f"  {v.run_dir}: {state}; reward/step {last.get('reward/total', float('nan')):.4g}")
+    print(f"{r.run_dir}: {r.update} updates x {len(r.variants)} variants in {r.wall_s:.1f} s")
+    return 0

@@ -1,0 +1,165 @@
+"""Sweeps: K reward-weight variants trained in one vmapped program equal K separate runs.
+
+Toy env (seconds) and the real env on experiments/configs/smoke.gin (one compile of the vmapped
+step, one of the single-run step, shared with test_ppo's smoke run through the per-env jit cache)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from p2p_mjx import sweep
+from p2p_mjx.config import ConfigError, EnvConfig, RewardWeights
+from p2p_mjx.train import train
+from train_fixtures import SMOKE_GIN, TOY_CFG, smoke_cfgs, smoke_env, tmpdir, toy_env
+
+
+def test_parse_vary_and_grid():
+    assert sweep.parse_vary("position=0,4") == ("position", [0.0, 4.0])
+    assert sweep.parse_vary("RewardWeights.stop=1.5") == ("stop", [1.5])
+    with pytest.raises(ConfigError, match="posiiton.*not a RewardWeights field"):
+        sweep.parse_vary("posiiton=1")
+    with pytest.raises(ConfigError, match="numbers"):
+        sweep.parse_vary("stop=a,b")
+    base = RewardWeights()
+    g = sweep.grid(base, [("stop", [0, 5]), ("velocity", [1, 2, 3])])  # product, first name slowest
+    assert [lab for lab, _ in g][:2] == ["stop=0_velocity=1", "stop=0_velocity=2"] and len(g) == 6
+    assert g[4][1].stop == 5.0 and g[4][1].velocity == 2.0 and g[4][1].heading == base.heading
+    z = sweep.grid(base, [("stop", [0, 5]), ("velocity", [1, 2])], mode="zip")
+    assert [(w.stop, w.velocity) for _, w in z] == [(0.0, 1.0), (5.0, 2.0)]
+    with pytest.raises(ConfigError, match="same length"):
+        sweep.grid(base, [("stop", [0, 5]), ("velocity", [1])], mode="zip")
+    a = sweep.ablation_settings(base, ["position_log", "stop"])
+    assert [lab for lab, _ in a] == ["base", "no_position_log", "no_stop"] and a[1][1].position_log == 0.0
+
+
+def _max_diff(a, b):
+    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in
+               zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_fn):
+    for k, (w, s) in enumerate(zip(ws, seeds)):
+        single = train(tmpdir("single"), env_cfg, dataclasses.replace(ppo_cfg, seed=s), num_updates=n, env=env,
+                       weights=weights_fn(w), progress=False, tensorboard=False, return_state=True)
+        assert jax.tree.structure(single.state.params) == jax.tree.structure(r.params(k))
+        d = _max_diff(single.state.params, r.params(k))
+        assert d < 1e-5, (k, d)
+        np.testing.assert_allclose(np.asarray(single.state.normalizer.mean["state"]),
+                                   np.asarray(sweep.unstack(r.state.normalizer, k).mean["state"]), atol=1e-5)
+        h1, h2 = single.history[-1], r.variants[k].history[-1]
+        for key in ("reward/total", "loss/total_loss", "episode/length"):
+            assert h2[key] == pytest.approx(h1[key], rel=1e-4, abs=1e-5), key
+    # variants really differ (own seed / weights): not one run copied K times
+    assert _max_diff(r.params(0), r.params(1)) > 1e-4
+
+
+def test_toy_sweep_equals_single_runs():
+    env = toy_env()
+    ws = [{"position": 1.0, "effort": -0.01}, {"position": 2.0, "effort": -0.05}]
+    seeds = [0, 3]
+    out = tmpdir("toy_sweep")
+    r = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=6, seeds=seeds, env=env, progress=False,
+                          return_state=True, run_dir=out)
+    _check_equal_to_single_runs(r, env, EnvConfig(), TOY_CFG, ws, seeds, 6, sweep.as_weights)
+    man = json.loads((out / "sweep.json").read_text())
+    assert [v["name"] for v in man["variants"]] == ["v0", "v1"] and man["update"] == 6
+    for k, v in enumerate(man["variants"]):
+        d = out / v["dir"]
+        cfg = json.loads((d / "config.json").read_text())
+        assert cfg["ppo"]["seed"] == seeds[k] and (d / "metrics.csv").is_file()
+        assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["4", "6"]
+
+
+def test_toy_sweep_marks_a_diverged_variant_and_continues():
+    env = toy_env()
+    ws = [{"position": 1.0, "effort": -0.01}, {"position": float("nan"), "effort": -0.01}]
+    out = tmpdir("toy_nan")
+    r = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=4, env=env, progress=False, run_dir=out)
+    assert r.variants[0].diverged_at is None and r.variants[1].diverged_at == 1
+    assert len(r.variants[0].history) == 4 and r.variants[1].history == []
+    assert not (out / "v1" / "checkpoints").exists() or not any((out / "v1" / "checkpoints").iterdir())
+    assert json.loads((out / "sweep.json").read_text())["variants"][1]["diverged_at"] == 1
+
+
+@pytest.fixture(scope="module")
+def smoke_sweep():
+    env_cfg, ppo_cfg = smoke_cfgs()
+    base = env_cfg.rewards
+    ws = [base, dataclasses.replace(base, position_log=0.0, stop=1.0)]
+    seeds = [0, 1]
+    out = tmpdir("smoke_sweep")
+    r = sweep.train_sweep(env_cfg, ppo_cfg, ws, num_updates=2, seeds=seeds, env=smoke_env(), progress=False,
+                          return_state=True, run_dir=out, names=["base", "no_position_log"])
+    return r, ws, seeds
+
+
+@pytest.mark.slow
+def test_smoke_sweep_equals_single_runs(smoke_sweep):
+    r, ws, seeds = smoke_sweep
+    env_cfg, ppo_cfg = smoke_cfgs()
+    _check_equal_to_single_runs(r, smoke_env(), env_cfg, ppo_cfg, ws, seeds, 2, sweep.as_weights)
+
+
+@pytest.mark.slow
+def test_smoke_sweep_variants_export_and_cli(smoke_sweep, capsys):
+    from p2p_mjx.checkpoint import load_config
+    from p2p_mjx.cli import main
+    from p2p_mjx.export import export_policy
+    from p2p_mjx.policy_np import NumpyPolicy
+
+    r, ws, _ = smoke_sweep
+    env_cfg, _, _ = load_config(r.variants[1].run_dir)
+    assert env_cfg.rewards == ws[1]  # the variant's resolved config holds its weights
+    pol = NumpyPolicy.load(export_policy(r.variants[1].run_dir, r.run_dir / "no_position_log.npz"))
+    assert pol.action_size == 12
+
+    out = tmpdir("smoke_cli")
+    rc = main(["sweep", "--gin", str(SMOKE_GIN), "--vary", "RewardWeights.position_log=0,4", "--run_dir", str(out),
+               "--num_updates", "1", "--no_progress"])  # K = 2: the compiled program of the fixture
+    assert rc == 0
+    man = sweep.read_sweep(out)
+    assert [v["name"] for v in man["variants"]] == ["position_log=0", "position_log=4"]
+    assert man["variants"][0]["changed"] == {"position_log": 0.0} and man["variants"][1]["changed"] == {}
+    assert "2 variants in one program" in capsys.readouterr().out
+    assert main(["sweep", "--gin", str(SMOKE_GIN), "--vary", "nope=1", "--run_dir", str(out / "x")]) == 2
+
+
+_MULTI = r"""
+import dataclasses, json, sys, jax, numpy as np
+sys.path.insert(0, {tests!r})
+from train_fixtures import TOY_CFG, tmpdir, toy_env
+from p2p_mjx import sweep
+from p2p_mjx.config import EnvConfig
+from p2p_mjx.train import train
+assert jax.device_count() == 2
+env = toy_env()
+ws = [{{"position": 1.0, "effort": -0.01}}, {{"position": 2.0, "effort": -0.05}}]
+r = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=4, seeds=[0, 3], env=env, progress=False, return_state=True)
+shards = [s.data.shape for s in r.state.ep_return.addressable_shards]
+diffs = []
+for k, s in enumerate([0, 3]):
+    one = train(tmpdir("m"), EnvConfig(), dataclasses.replace(TOY_CFG, seed=s), num_updates=4, env=env,
+                weights=sweep.as_weights(ws[k]), progress=False, tensorboard=False, return_state=True)
+    diffs.append(max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in
+                     zip(jax.tree.leaves(one.state.params), jax.tree.leaves(r.params(k)))))
+print(json.dumps({{"shards": shards, "diffs": diffs}}))
+"""
+
+
+def test_toy_sweep_on_two_devices_equals_single_runs():
+    import os
+    import subprocess
+    import sys
+
+    from train_fixtures import ROOT
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", _MULTI.format(tests=str(ROOT / "tests"))], env=env, cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["shards"] == [[2, TOY_CFG.num_envs // 2]] * 2  # variants x robots, robots split over devices
+    assert max(res["diffs"]) < 1e-5, res["diffs"]
