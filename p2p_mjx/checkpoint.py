@@ -94,12 +94,20 @@ class Checkpointer:
             me = jax.process_index()
             kw["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
                 primary_host=me, active_processes={me}, barrier_sync_key_prefix=f"p2p_mjx_process{me}")
-        opts = (ocp.CheckpointManagerOptions(read_only=True, create=False, max_to_keep=None,
-                                             enable_async_checkpointing=False, **kw) if read_only else
-                ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
-                                             enable_async_checkpointing=False, **kw))
         self.read_only = read_only
-        self._mngr = ocp.CheckpointManager(self.dir, options=opts)
+        if read_only:  # orbax warns about every option a read-only manager ignores, and that it is read-only
+            opts = ocp.CheckpointManagerOptions(read_only=True, create=False, max_to_keep=None, save_interval_steps=0,
+                                                enable_async_checkpointing=False, **kw)
+            absl = logging.getLogger("absl")
+            level = absl.level
+            absl.setLevel(logging.ERROR)
+            try:
+                self._mngr = ocp.CheckpointManager(self.dir, options=opts)
+            finally:
+                absl.setLevel(level)
+        else:
+            self._mngr = ocp.CheckpointManager(self.dir, options=ocp.CheckpointManagerOptions(
+                max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False, **kw))
 
     def latest_step(self) -> int | None:
         return self._mngr.latest_step()
