@@ -230,6 +230,10 @@ class PPOConfig(_Validated):
     min_lr: float = 1e-5
     max_lr: float = 1e-2
     normalize_observations: bool = True
+    # |normalized observation| <= obs_clip (0 = no clip). Zero-filled history frames right after a
+    # reset give entries with a floor std; once they move, unclipped they reach ~1e2 and the first
+    # updates' KL explodes (seen on smoke runs). The exported policy applies the same clip.
+    obs_clip: float = 5.0
     seed: int = 0
     checkpoint_every: int = 100  # updates
     # False: checkpoints hold params, optimizer, normalizer, counters and keys but not the robots'

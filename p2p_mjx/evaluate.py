@@ -46,11 +46,12 @@ SWEEPS = {  # robustness: name -> (unit, default values)
 def policy_params(pol: NumpyPolicy) -> dict:
     return {"w": [jnp.asarray(w, jnp.float32) for w in pol.weights],
             "b": [jnp.asarray(b, jnp.float32) for b in pol.biases],
-            "mean": jnp.asarray(pol.obs_mean, jnp.float32), "std": jnp.asarray(pol.obs_std, jnp.float32)}
+            "mean": jnp.asarray(pol.obs_mean, jnp.float32), "std": jnp.asarray(pol.obs_std, jnp.float32),
+            "clip": jnp.float32(pol.obs_clip if pol.obs_clip > 0 else jnp.inf)}
 
 
 def _apply(params, obs, n: int, tanh: bool):
-    x = (obs - params["mean"]) / params["std"]
+    x = jnp.clip((obs - params["mean"]) / params["std"], -params["clip"], params["clip"])
     k = len(params["w"])
     for i, (w, b) in enumerate(zip(params["w"], params["b"])):
         x = x @ w + b

@@ -82,6 +82,7 @@ def policy_arrays(run_dir, step: int | None = None) -> dict:
         "pd_target_lowpass": np.float64(env_cfg.pd_target_lowpass),
         "policy_dt": np.float64(env_cfg.dt),
         "obs_mean": mean, "obs_std": std,
+        "obs_clip": np.float64(ppo_cfg.obs_clip if ppo_cfg.normalize_observations else 0.0),
         "obs_frames": np.int64(observations.ACTOR_FRAMES),
         "obs_layout_names": np.asarray([n for n, _, _ in lay], dtype=np.str_),
         "obs_layout_sizes": np.asarray([s for _, s, _ in lay], np.int64),

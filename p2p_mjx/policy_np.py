@@ -20,7 +20,7 @@ FORMAT_VERSION = 1
 # key -> expected ndim ("layers" are checked separately: w0, b0, ... w{n-1}, b{n-1})
 REQUIRED = {
     "format_version": 0, "robot_name": 0, "joint_names": 1, "default_qpos": 1, "action_scale": 0,
-    "action_clip": 0, "obs_mean": 1, "obs_std": 1, "num_layers": 0, "activation": 0, "distribution": 0,
+    "action_clip": 0, "obs_mean": 1, "obs_std": 1, "obs_clip": 0, "num_layers": 0, "activation": 0, "distribution": 0,
     "obs_frames": 0, "obs_layout_names": 1, "obs_layout_sizes": 1, "obs_layout_scales": 1,
     "command_obs_scale": 1, "policy_dt": 0, "config_hash": 0, "config_json": 0,
 }
@@ -43,6 +43,7 @@ class NumpyPolicy:
         self.biases = [np.asarray(a[f"b{i}"], np.float64) for i in range(int(a["num_layers"]))]
         self.obs_mean = np.asarray(a["obs_mean"], np.float64)
         self.obs_std = np.asarray(a["obs_std"], np.float64)
+        self.obs_clip = float(a["obs_clip"])  # |normalized obs| bound, 0 = none
         self.distribution = str(a["distribution"])
         self.robot_name = str(a["robot_name"])
         self.joint_names = tuple(str(n) for n in a["joint_names"])
@@ -142,6 +143,8 @@ class NumpyPolicy:
         if x.shape[-1:] != (self.obs_size,):
             raise ValueError(f"observation has shape {x.shape}, the policy takes (..., {self.obs_size})")
         x = (x - self.obs_mean) / self.obs_std
+        if self.obs_clip > 0:
+            x = np.clip(x, -self.obs_clip, self.obs_clip)
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = x @ w + b
             if i < len(self.weights) - 1:

@@ -90,7 +90,8 @@ class TrainState:
 
 
 def make_networks(observation_size, action_size: int, cfg: PPOConfig) -> ppo_networks.PPONetworks:
-    pre = running_statistics.normalize if cfg.normalize_observations else types.identity_observation_preprocessor
+    pre = (functools.partial(running_statistics.normalize, max_abs_value=cfg.obs_clip or None)
+           if cfg.normalize_observations else types.identity_observation_preprocessor)
     return ppo_networks.make_ppo_networks(
         observation_size, action_size, preprocess_observations_fn=pre,
         policy_hidden_layer_sizes=tuple(cfg.policy_hidden), value_hidden_layer_sizes=tuple(cfg.value_hidden),

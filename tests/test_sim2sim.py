@@ -68,7 +68,7 @@ def write_stand_in_npz(path, scale=0.0, **override):
     a = {"format_version": np.int64(FORMAT_VERSION), "robot_name": np.str_(ROBOT_NAME),
          "joint_names": np.asarray(spec.joint_names, dtype=np.str_), "default_qpos": spec.default_qpos,
          "action_scale": np.float64(cfg.action_scale), "action_clip": np.float64(cfg.action_clip),
-         "policy_dt": np.float64(cfg.dt), "obs_mean": np.zeros(945, np.float32), "obs_std": np.ones(945, np.float32),
+         "policy_dt": np.float64(cfg.dt), "obs_mean": np.zeros(945, np.float32), "obs_std": np.ones(945, np.float32), "obs_clip": np.float64(5.0),
          "obs_frames": np.int64(15), "obs_layout_names": np.asarray([n for n, _, _ in lay], dtype=np.str_),
          "obs_layout_sizes": np.asarray([k for _, k, _ in lay], np.int64),
          "obs_layout_scales": np.asarray([c for _, _, c in lay], np.float64),
