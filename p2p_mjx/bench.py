@@ -7,7 +7,9 @@ import time
 
 
 def add_arguments(p):
-    p.add_argument("what", choices=["env"], help="what to benchmark")
+    p.add_argument("what", choices=["env", "reward"],
+                   help="env: step throughput; reward: mean reward per step under random actions of --stds")
+    p.add_argument("--stds", type=float, nargs="+", default=[1.0, 0.5, 0.3], help="(reward) action stds")
     p.add_argument("--num-envs", "--num_envs", type=int, nargs="+", default=[4096], dest="num_envs")
     p.add_argument("--steps", type=int, default=50, help="timed policy steps per size (after compile)")
     p.add_argument("--gin", nargs="*", default=[], help="gin files (default: stage-1 defaults)")
@@ -64,10 +66,43 @@ def bench_env(sizes, steps: int, env_cfg=None) -> list[dict]:
     return out
 
 
+def reward_signal(stds, num_envs: int = 64, steps: int = 60, env_cfg=None) -> list[dict]:
+    """Mean total reward per policy step (and the largest penalties) under Gaussian random actions:
+    how much learning signal an initial policy of that action std gets from the clipped total."""
+    import jax
+    import jax.numpy as jnp
+
+    from p2p_mjx.config import EnvConfig
+    from p2p_mjx.env import P2PEnv
+
+    env = P2PEnv(env_cfg or EnvConfig())
+    w = env.default_weights()
+    reset = jax.jit(jax.vmap(env.reset))
+    step = jax.jit(jax.vmap(lambda s, a, w: env.auto_reset(env.step(s, a, w)), in_axes=(0, 0, None)))
+    out = []
+    for sd in stds:
+        s = reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
+        k = jax.random.PRNGKey(1)
+        tot, terms = 0.0, {}
+        for _ in range(steps):
+            k, kk = jax.random.split(k)
+            s = step(s, sd * jax.random.normal(kk, (num_envs, env.action_size)), w)
+            tot += float(jnp.mean(s.reward))
+            for t in ("action_filter", "action_rate"):
+                terms[t] = terms.get(t, 0.0) + float(jnp.mean(s.metrics[f"reward/{t}"]))
+        out.append({"action_std": sd, "reward_per_step": round(tot / steps, 4),
+                    **{f"reward/{t}": round(v / steps, 4) for t, v in terms.items()}, "num_envs": num_envs})
+    return out
+
+
 def run(args):
     from p2p_mjx.config import load_gin
 
     env_cfg, _ = load_gin(args.gin, args.gin_param)
+    if args.what == "reward":
+        for r in reward_signal(args.stds, env_cfg=env_cfg):
+            print(json.dumps(r), flush=True)
+        return
     if any(n <= 0 for n in args.num_envs):
         from p2p_mjx.errors import UserError
         raise UserError(f"--num-envs: expected positive sizes, got {args.num_envs}")
