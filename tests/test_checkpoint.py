@@ -1,6 +1,7 @@
 """Checkpoints: bit-for-bit resume, atomic saves, keep-2, max_minutes, init_from, bad inputs."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -9,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from p2p_mjx import cli
+from p2p_mjx import cli, ppo
 from p2p_mjx.checkpoint import Checkpointer, load_config
 from p2p_mjx.cli import UserError
 from p2p_mjx.config import EnvConfig
@@ -41,6 +42,24 @@ def test_toy_resume_is_bit_for_bit():
     # the resumed run's metrics.csv continues the first half's rows
     rows = (b.run_dir / "metrics.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(1, 9))
+
+
+def test_compact_checkpoint_resumes_training_state_without_env_states():
+    # checkpoint_env_state=False (the GPU jobs' setting): the checkpoint restores params, optimizer
+    # (with its adapted lr), normalizer, key and counter exactly; the robots start fresh episodes
+    cfg = dataclasses.replace(TOY_CFG, checkpoint_env_state=False)
+    run = tmpdir("compact")
+    first = train(run, EnvConfig(), cfg, num_updates=4, env=toy_env(), return_state=True, **Q)
+    step, meta = Checkpointer(run).read_meta()
+    assert step == 4 and meta["env_state"] is False
+    assert not any(p.startswith(".env_state") for p in meta["paths"])  # robots' states not written
+    ts0 = ppo.init_train_state(toy_env(), cfg, ppo.make_mesh())
+    restored, _ = Checkpointer(run).restore(ts0, prefixes=(".params", ".opt_state", ".normalizer", ".key", ".update"))
+    assert _max_diff(restored.params, first.state.params) == 0.0
+    assert _max_diff(restored.opt_state, first.state.opt_state) == 0.0
+    assert int(restored.update) == 4
+    resumed = train(run, resume=True, num_updates=6, env=toy_env(), return_state=True, **Q)
+    assert resumed.update == 6 and np.all(np.isfinite(np.asarray(jax.tree.leaves(resumed.state.params)[0])))
 
 
 @pytest.mark.slow
