@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
@@ -135,7 +134,7 @@ class P2PEnv:
             cmd=cmd, targets=None, ctrl=ctrl, gait=gm, params=params,
             actor_hist=jnp.zeros((obs_lib.ACTOR_FRAMES, obs_lib.ACTOR_DIM)),
             critic_hist=jnp.zeros((obs_lib.CRITIC_FRAMES, obs_lib.CRITIC_DIM)), yaw=yaw, key=k_next)
-        meas = self._measure(state.data, params, gm.force_hist, yaw)
+        meas = self._measure(state.data, gm.force_hist, yaw)
         state = self._update_targets(state, meas)
         state = self._observe(state, meas, jax.random.fold_in(k_next, 1))
         metrics = {f"reward/{k}": jnp.float32(0.0) for k in rewards.REWARDS}
@@ -174,7 +173,7 @@ class P2PEnv:
 
         yaw_meas = rpy_of_mat(quat_to_mat(data.qpos[3:7], jnp), jnp)[2]
         yaw = state.yaw + wrap_angle(yaw_meas - state.yaw, jnp)
-        meas = self._measure(data, state.params, force_hist, yaw)
+        meas = self._measure(data, force_hist, yaw)
 
         # -- rewards: the robot now vs the targets its action answered (clocks not yet advanced)
         cmd = state.cmd.replace(vdes_hist=obs_lib.push_history(state.cmd.vdes_hist, state.cmd.v_f, jnp),
@@ -276,7 +275,7 @@ class P2PEnv:
         return jnp.stack(normals), jnp.stack(worlds)
 
     # ----------------------------------------------------------------------------- measuring
-    def _measure(self, d, params: RobotParams, force_hist, yaw) -> dict:
+    def _measure(self, d, force_hist, yaw) -> dict:
         """Kinematic and contact quantities of a physical state (what rewards and observations read)."""
         s = self.spec
         R = quat_to_mat(d.qpos[3:7], jnp)
@@ -291,7 +290,7 @@ class P2PEnv:
         foot_vel = jnp.stack([jp.T @ d.qvel for jp, _ in jac])
         foot_angvel = jnp.stack([jr.T @ d.qvel for _, jr in jac])
         hip = d.xanchor[jnp.asarray([self.mj_model.body_jntadr[b] for b in s.hip_yaw_body_ids])]
-        normal, force_w = self._foot_forces(randomization.apply(self.mx, params), d)
+        normal, force_w = self._foot_forces(self.mx, d)  # decoding reads only the (shared) cone type
         contact = (jnp.max(force_hist, axis=0) > self.cfg.contact_force_threshold).astype(jnp.float32)
         rpy = rpy_of_mat(R, jnp)
         foot_rel = jnp.einsum("ji,fjk->fik", R, foot_R)  # R_base^T R_foot

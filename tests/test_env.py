@@ -4,7 +4,6 @@ observation shapes, non-negative reward, time-out truncation."""
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

@@ -4,13 +4,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import jax
 import numpy as np
 import pytest
 
 from p2p_mjx import cli, ppo, robot
 from p2p_mjx.checkpoint import Checkpointer, load_config
-from p2p_mjx.export import export_policy
 from p2p_mjx.policy_np import FORMAT_VERSION, NumpyPolicy, PolicyFormatError
 from p2p_mjx.train import train
 from train_fixtures import ROOT, smoke_cfgs, smoke_env, tmpdir

@@ -4,7 +4,6 @@ order (newest first) and its shift; the noise std and its exact absence when dis
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
