@@ -18,8 +18,9 @@ controller sees only joint encoders and the IMU; it never needs base position or
   steps_of(T0, dt), the movement clock frozen while standing, first_leg from the incoming py0);
   `tests/test_deploy.py` pins them to commands.advance on a command sequence.
 - u is built by command_math.command_obs (the function the MJX env calls through
-  commands.command_obs), the frame by observations.build_frame / push_history, the roll/pitch and
-  foot angles by geometry.rpy_of_mat: the same code with xp=numpy.
+  commands.command_obs). The frame, the roll/pitch and the foot angles follow
+  observations.build_frame / push_history and geometry.rpy_of_mat, written out for one robot and
+  Python scalars because they run at 100 Hz; `tests/test_deploy.py` pins them to those functions.
 - Foot postures come from forward kinematics of the joint encoders on the controller's own MjModel:
   base at the origin with identity orientation, mj_kinematics, then the ankle-roll bodies' positions
   and orientations relative to the base body.
@@ -33,6 +34,7 @@ delay are added here (those are training-time disturbances).
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
 import time
 from collections import deque
@@ -44,11 +46,21 @@ import numpy as np
 from p2p_mjx import command_math, gait, observations as obs_lib
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.errors import UserError
-from p2p_mjx.geometry import quat_to_mat, rpy_of_mat
 from p2p_mjx.robot import FEET_DEFAULT_POS_IN_BASE, robot_spec
 
 DEFAULT_POLICY = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "policies" / "azureloong_p2p.npz"
 TICK_DT = 0.001
+
+
+def _roll_pitch(r21, r22, r20):
+    """geometry.rpy_of_mat's roll and pitch from the matrix entries R[2,1], R[2,2], R[2,0]."""
+    return math.atan2(r21, r22), math.asin(min(max(-r20, -1.0), 1.0))
+
+
+def _rpy_of_rowmajor(r):
+    """geometry.rpy_of_mat for one row-major (9,) rotation matrix (MjData.xmat), as Python floats."""
+    roll, pitch = _roll_pitch(r[7], r[8], r[6])
+    return roll, pitch, math.atan2(r[3], r[0])
 
 
 class Sensors(NamedTuple):
@@ -120,6 +132,8 @@ class P2PController:
         self._one_minus_lowpass = 1.0 - self.lowpass
         self._ng = command_math.gait_steps(cfg.commands, self.dt)
         self._init_fk(model_xml)
+        self._slices = obs_lib.layout_slices(obs_lib.ACTOR_LAYOUT)
+        self._scales = np.concatenate([np.full(n, sc, np.float32) for _, n, sc in obs_lib.ACTOR_LAYOUT])
         _check_policy(policy, spec, cfg)
         self.reset()
 
@@ -147,10 +161,12 @@ class P2PController:
         self._qpos[7:] = q
         d.qpos[:] = self._qpos
         mujoco.mj_kinematics(self._m, d)
-        Rb = d.xmat[self._base].reshape(3, 3)
-        pos = (d.xpos[self._feet] - d.xpos[self._base]) @ Rb - FEET_DEFAULT_POS_IN_BASE
-        rel = np.einsum("ji,fjk->fik", Rb, d.xmat[self._feet].reshape(2, 3, 3))
-        return pos, rpy_of_mat(rel, np)
+        # the FK model's base sits at the origin with identity orientation, so base-frame quantities
+        # are the world ones: no rotation by the base needed
+        pos = d.xpos[self._feet] - d.xpos[self._base] - FEET_DEFAULT_POS_IN_BASE
+        r = d.xmat[self._feet]  # (2, 9) row-major rotation matrices
+        rpy = np.array([_rpy_of_rowmajor(r[0]), _rpy_of_rowmajor(r[1])])
+        return pos, rpy
 
     # ------------------------------------------------------------------------------ commands
     def reset(self, stand_duration: float | None = None):
@@ -230,16 +246,28 @@ class P2PController:
 
     # ------------------------------------------------------------------------------ observation
     def frame(self, sensors) -> np.ndarray:
-        """The actor frame (63,) for these sensors and the current clocks and last action."""
+        """The actor frame (63,) for these sensors and the current clocks and last action: the
+        pieces of observations.ACTOR_LAYOUT, each cast to float32 and scaled, as build_frame does
+        (written into slices here because this runs at 100 Hz; tests pin it to build_frame)."""
         s = as_sensors(sensors)
         q = np.asarray(s.q, np.float64)
         phi, phi_g = self.clocks()
         u = command_math.command_obs(phi, phi_g, self.clock.xi0, self.clock.xi1, self.cfg.commands, xp=np)
-        rp = rpy_of_mat(quat_to_mat(np.asarray(s.quat, np.float64), np), np)[:2]
+        w, x, y, z = (float(v) for v in s.quat)
         foot_pos, foot_rpy = self.foot_postures(q)
-        pieces = dict(command=u, q=q - self.q_default, dq=s.dq, action=self.last_action, omega=s.gyro,
-                      roll_pitch=rp, foot_pos=foot_pos, foot_rpy=foot_rpy)
-        return obs_lib.build_frame(obs_lib.ACTOR_LAYOUT, pieces, xp=np)
+        out = np.empty(obs_lib.ACTOR_DIM, np.float32)
+        sl = self._slices
+        out[sl["command"]] = u
+        out[sl["q"]] = q - self.q_default
+        out[sl["dq"]] = s.dq
+        out[sl["action"]] = self.last_action
+        out[sl["omega"]] = s.gyro
+        # roll, pitch of the IMU quaternion: geometry.quat_to_mat + rpy_of_mat written out for scalars
+        out[sl["roll_pitch"]] = _roll_pitch(2 * (y * z + w * x), 1 - 2 * (x * x + y * y), 2 * (x * z - w * y))
+        out[sl["foot_pos"]] = foot_pos.reshape(-1)
+        out[sl["foot_rpy"]] = foot_rpy.reshape(-1)
+        out *= self._scales
+        return out
 
     def policy_step(self, sensors) -> np.ndarray:
         """Advance the clocks (except on the first step after reset), push the frame, run the policy,
@@ -249,8 +277,9 @@ class P2PController:
         f = self.frame(sensors)
         if not np.all(np.isfinite(f)):
             raise ValueError(f"non-finite observation from the sensors: {sensors!r}")
-        self.hist = obs_lib.push_history(self.hist, f, xp=np)
-        self.last_obs = self.hist.reshape(-1)
+        self.hist[1:] = self.hist[:-1]  # obs_lib.push_history in place: newest frame in row 0
+        self.hist[0] = f
+        self.last_obs = self.hist.reshape(-1).copy()
         a = np.asarray(self.policy(self.last_obs), np.float32).reshape(-1)
         if a.shape != (self.spec.num_joints,) or not np.all(np.isfinite(a)):
             raise ValueError(f"policy returned {a.shape} values (finite: {np.all(np.isfinite(a))}), "
@@ -364,15 +393,16 @@ class StandInPolicy:
     def __init__(self, hidden=(512, 256, 128), seed=0, scale=1.0):
         rng = np.random.default_rng(seed)
         sizes = (obs_lib.ACTOR_DIM * obs_lib.ACTOR_FRAMES, *hidden, robot_spec().num_joints)
-        self.layers = [(rng.normal(0, 1 / np.sqrt(i), (i, o)).astype(np.float32), np.zeros(o, np.float32))
+        # stored transposed (out, in), as NumpyPolicy's one-observation path, so timings match it
+        self.layers = [(rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
                        for i, o in zip(sizes[:-1], sizes[1:])]
         self.scale = np.float32(scale)
         self.joint_names = robot_spec().joint_names
 
     def __call__(self, obs):
         x = np.asarray(obs, np.float32)
-        for i, (w, b) in enumerate(self.layers):
-            x = x @ w + b
+        for i, (wt, b) in enumerate(self.layers):
+            x = x @ wt.T + b if x.ndim > 1 else wt @ x + b
             if i < len(self.layers) - 1:
                 x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
         return x * self.scale

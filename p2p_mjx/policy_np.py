@@ -58,6 +58,11 @@ class NumpyPolicy:
         self.config_hash = str(a["config_hash"])
         self.config = json.loads(str(a["config_json"]))
         self.arrays = dict(a)
+        # one-observation path (the 100 Hz deploy loop): float32 like the trained network, weights
+        # transposed so each layer is a contiguous matrix-vector product (about 3x faster than x @ w)
+        self._wt32 = [np.ascontiguousarray(w.T, np.float32) for w in self.weights]
+        self._b32 = [b.astype(np.float32) for b in self.biases]
+        self._mean32, self._inv_std32 = self.obs_mean.astype(np.float32), (1.0 / self.obs_std).astype(np.float32)
 
     @property
     def obs_size(self) -> int:
@@ -139,9 +144,12 @@ class NumpyPolicy:
 
     def __call__(self, obs) -> np.ndarray:
         """obs (obs_size,) or (batch, obs_size) -> action (12,) or (batch, 12), deterministic."""
-        x = np.asarray(obs, np.float64)
+        x = np.asarray(obs)
         if x.shape[-1:] != (self.obs_size,):
             raise ValueError(f"observation has shape {x.shape}, the policy takes (..., {self.obs_size})")
+        if x.ndim == 1:
+            return self._single(x)
+        x = x.astype(np.float64)
         x = (x - self.obs_mean) / self.obs_std
         if self.obs_clip > 0:
             x = np.clip(x, -self.obs_clip, self.obs_clip)
@@ -152,6 +160,20 @@ class NumpyPolicy:
         if self.distribution == "tanh_normal":
             x = np.tanh(x[..., : self.action_size])
         return x
+
+    def _single(self, obs) -> np.ndarray:
+        x = (obs.astype(np.float32) - self._mean32) * self._inv_std32
+        if self.obs_clip > 0:
+            np.clip(x, -self.obs_clip, self.obs_clip, out=x)
+        last = len(self._wt32) - 1
+        for i, (wt, b) in enumerate(zip(self._wt32, self._b32)):
+            x = wt @ x
+            x += b
+            if i < last:
+                x = _elu(x)
+        if self.distribution == "tanh_normal":
+            x = np.tanh(x[: self.action_size])
+        return x.astype(np.float64)
 
     def joint_targets(self, action) -> np.ndarray:
         """Joint position targets before the env's PD pipeline (its delay buffer and low-pass)."""

@@ -177,3 +177,47 @@ def test_actor_observation_matches_mjx_env(env_det):
     assert ctrls[0].clock.shifts == 1 and not ctrls[0].standing()  # the command clocks ran
     assert float(np.max(np.abs(ctrls[0].hist[:, :4] - ctrls[0].hist[-1, :4]))) > 0.1  # u changed
     print(f"max |obs_deploy - obs_mjx| = {worst:.2e}")
+
+
+def test_fast_frame_equals_shared_builders():
+    """The controller's 100 Hz frame (slices, scalar roll/pitch, FK without base rotation) equals
+    the shared numpy/jnp code path: geometry.quat_to_mat/rpy_of_mat + observations.build_frame;
+    the in-place history shift moves every row down by one (push_history)."""
+    import mujoco
+    from p2p_mjx import command_math, observations as obs_lib
+    from p2p_mjx.geometry import quat_to_mat, rpy_of_mat
+    from p2p_mjx.robot import FEET_DEFAULT_POS_IN_BASE
+
+    ctrl = P2PController(StandInPolicy(scale=0.1))
+    ctrl.queue_commands([((0.4, -0.1, 0.3), 1.8)])
+    spec, rng = ctrl.spec, np.random.default_rng(3)
+    m = mujoco.MjModel.from_xml_path(str(spec.xml_path))
+    d = mujoco.MjData(m)
+    for k in range(6):
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        s = Sensors(spec.default_qpos + rng.normal(0, 0.3, 12), rng.normal(0, 2, 12), quat, rng.normal(0, 1, 3))
+        # reference: full FK with the base rotation, then the shared builders
+        d.qpos[:] = 0
+        d.qpos[3] = 1
+        d.qpos[7:] = s.q
+        mujoco.mj_kinematics(m, d)
+        b, feet = m.body("base_link").id, [m.body("Link_ankle_l_roll").id, m.body("Link_ankle_r_roll").id]
+        Rb = d.xmat[b].reshape(3, 3)
+        fpos = (d.xpos[feet] - d.xpos[b]) @ Rb - FEET_DEFAULT_POS_IN_BASE
+        frpy = rpy_of_mat(np.einsum("ji,fjk->fik", Rb, d.xmat[feet].reshape(2, 3, 3)), np)
+        phi, phi_g = ctrl.clocks()
+        u = command_math.command_obs(phi, phi_g, ctrl.clock.xi0, ctrl.clock.xi1, ctrl.cfg.commands, xp=np)
+        rp = rpy_of_mat(quat_to_mat(quat, np), np)[:2]
+        ref = obs_lib.build_frame(obs_lib.ACTOR_LAYOUT, dict(
+            command=u, q=s.q - spec.default_qpos, dq=s.dq, action=ctrl.last_action, omega=s.gyro,
+            roll_pitch=rp, foot_pos=fpos, foot_rpy=frpy), xp=np)
+        got = ctrl.frame(s)
+        assert got.dtype == np.float32 and got.shape == (63,)
+        np.testing.assert_allclose(got, ref, atol=2e-7, rtol=0)
+        assert np.abs(ref[50:]).max() > 0.01  # foot angles and positions are exercised, not all zero
+        prev = ctrl.hist.copy()
+        ctrl.policy_step(s)  # advances the clocks (after step 0), pushes a new frame in row 0
+        np.testing.assert_array_equal(ctrl.hist[1:], prev[:-1])
+        assert np.abs(ctrl.hist[0] - prev[0]).max() > 0
+        np.testing.assert_array_equal(ctrl.last_obs, ctrl.hist.reshape(-1))

@@ -76,7 +76,7 @@ def write_stand_in_npz(path, scale=0.0, **override):
          "activation": np.str_("elu"), "distribution": np.str_("normal"), "config_hash": np.str_("test"),
          "config_json": np.str_(json.dumps({"env": to_dict(cfg), "ppo": {}}))}
     for i, (w, b) in enumerate(pol.layers):
-        a[f"w{i}"], a[f"b{i}"] = w * (scale if i == len(pol.layers) - 1 else 1.0), b
+        a[f"w{i}"], a[f"b{i}"] = w.T * (scale if i == len(pol.layers) - 1 else 1.0), b
     a.update(override)
     np.savez(path, **a)
     return path
