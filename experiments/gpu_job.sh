@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device-machine job (run from the repo root there): optional env benchmark, then stage-1 training
 # that resumes from a carried run and hands the run back in <=15 MB pieces, then export (+ evaluation).
-# Env: BENCH=1, TRAIN_MIN=<minutes of training>, EVAL_N=<robots per group, 0 = no eval>, GIN=<file>.
+# Env: BENCH=1 (PEER=0 skips Playground), TRAIN_MIN=<minutes of training>, EVAL_N=<robots per group, 0 = no eval>, GIN=<file>.
 # Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/run.tgz.* (a previous job's run).
 set -u
 T0=$(date +%s)
@@ -13,7 +13,7 @@ nvidia-smi --query-gpu=name,driver_version --format=csv,noheader; date -u; git l
 if [ "${BENCH:-0}" = 1 ]; then
   timeout 150 python3 -m p2p_mjx.cli bench env --num-envs 4096 8192 16384 32768 --steps 20 --out $OUT/bench_env.jsonl 2>&1 | grep '^{'
   timeout 60 python3 .bench/mjx_raw_limit.py .bench/azureloong.json 8192 2>&1 | grep '^{' | tee $OUT/raw_limit.jsonl
-  timeout 90 python3 .bench/peer_playground.py BerkeleyHumanoidJoystickFlatTerrain 8192 2>&1 | grep -E '^\{' | tee $OUT/peer.jsonl
+  [ "${PEER:-1}" = 1 ] && timeout 90 python3 .bench/peer_playground.py BerkeleyHumanoidJoystickFlatTerrain 8192 2>&1 | grep -E '^\{' | tee $OUT/peer.jsonl
 fi
 RUN=runs/stage1; RES=""
 if [ -f $RUN/config.json ]; then RES=--resume  # a warm machine still holds the previous job's run
