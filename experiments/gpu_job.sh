@@ -12,7 +12,7 @@ export JAX_COMPILATION_CACHE_DIR=$PWD/.jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader; date -u; git log -1 --format=%h 2>/dev/null
 if [ "${BENCH:-0}" = 1 ]; then
   timeout 150 python3 -m p2p_mjx.cli bench env --num-envs 4096 8192 16384 32768 --steps 20 --out $OUT/bench_env.jsonl 2>&1 | grep '^{'
-  timeout 60 python3 .bench/mjx_raw_limit.py .bench/azureloong.json 8192 2>&1 | grep '^{' | tee $OUT/raw_limit.jsonl
+  timeout 80 python3 .bench/mjx_raw_limit.py .bench/azureloong.json 8192 2>&1 | grep '^{' | tee $OUT/raw_limit.jsonl
   [ "${PEER:-1}" = 1 ] && timeout 90 python3 .bench/peer_playground.py BerkeleyHumanoidJoystickFlatTerrain 8192 2>&1 | grep -E '^\{' | tee $OUT/peer.jsonl
 fi
 RUN=runs/stage1; RES=""
