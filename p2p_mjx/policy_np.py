@@ -59,7 +59,8 @@ class NumpyPolicy:
         self.config = json.loads(str(a["config_json"]))
         self.arrays = dict(a)
         # one-observation path (the 100 Hz deploy loop): float32 like the trained network, weights
-        # transposed so each layer is a contiguous matrix-vector product (about 3x faster than x @ w)
+        # transposed so each layer is a contiguous matrix-vector product; batched calls compute in
+        # float64. Both agree with the Flax actor to 1e-5 (tests/test_export.py).
         self._wt32 = [np.ascontiguousarray(w.T, np.float32) for w in self.weights]
         self._b32 = [b.astype(np.float32) for b in self.biases]
         self._mean32, self._inv_std32 = self.obs_mean.astype(np.float32), (1.0 / self.obs_std).astype(np.float32)
