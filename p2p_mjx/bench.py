@@ -17,39 +17,32 @@ def add_arguments(p):
     p.add_argument("--out", default=None, help="append JSON lines here")
 
 
-def bench_env(sizes, steps: int, env_cfg=None) -> list[dict]:
-    """Compile the step for every size concurrently (XLA compiles in parallel threads), then time
-    each size in turn. Returns one dict per size."""
-    import concurrent.futures
-
+def bench_env(sizes, steps: int, env_cfg=None, env=None):
+    """Yield one dict per size as soon as it is measured: compile that size's step (and reset),
+    then time `steps` policy steps, each one jitted call from Python, as MuJoCo Playground's harness
+    does. Sizes are done one after another, so a job killed by its time limit keeps the rows already
+    printed (compiling several sizes in parallel threads was no faster on the GPU machine)."""
     import jax
     import jax.numpy as jnp
 
     from p2p_mjx.config import EnvConfig
     from p2p_mjx.env import P2PEnv
 
-    env = P2PEnv(env_cfg or EnvConfig())
+    env = env or P2PEnv(env_cfg or EnvConfig())  # `env`: one with P2PEnv's contract (tests)
     w = env.default_weights()
 
     def one(s, a, w):
         return env.auto_reset(env.step(s, a, w))
 
     key = jax.random.PRNGKey(0)
-    reset = jax.jit(jax.vmap(env.reset))
-
-    def compile_size(n):
+    for n in sizes:
         t0 = time.perf_counter()
-        s = jax.eval_shape(reset, jax.random.split(key, n))
+        keys = jax.random.split(key, n)
+        rst = jax.jit(jax.vmap(env.reset)).lower(keys).compile()
+        s = rst(keys)
         a = jax.ShapeDtypeStruct((n, env.action_size), jnp.float32)
         step = jax.jit(jax.vmap(one, in_axes=(0, 0, None))).lower(s, a, w).compile()
-        r = jax.jit(jax.vmap(env.reset)).lower(jax.random.split(key, n)).compile()
-        return step, r, time.perf_counter() - t0
-
-    with concurrent.futures.ThreadPoolExecutor(max_workers=len(sizes)) as ex:
-        compiled = list(ex.map(compile_size, sizes))
-    out = []
-    for n, (step, rst, compile_s) in zip(sizes, compiled):
-        s = rst(jax.random.split(key, n))
+        compile_s = time.perf_counter() - t0
         acts = 0.3 * jax.random.normal(key, (steps, n, env.action_size))  # small exploratory actions
         s = step(s, acts[0], w)
         jax.block_until_ready(s)
@@ -59,11 +52,10 @@ def bench_env(sizes, steps: int, env_cfg=None) -> list[dict]:
         jax.block_until_ready(s)
         dt = time.perf_counter() - t0
         sps = n * steps / dt
-        out.append({"num_envs": n, "policy_steps_per_s": round(sps), "physics_steps_per_s": round(sps * env.cfg.substeps),
-                    "compile_s": round(compile_s, 1), "device": str(jax.devices()[0].device_kind),
-                    "iterations": int(env.mj_model.opt.iterations), "ls_iterations": int(env.mj_model.opt.ls_iterations),
-                    "fell_fraction": round(float(jnp.mean(s.info["fell"])), 3)})
-    return out
+        yield {"num_envs": n, "policy_steps_per_s": round(sps), "physics_steps_per_s": round(sps * env.cfg.substeps),
+               "compile_s": round(compile_s, 1), "device": str(jax.devices()[0].device_kind),
+               "iterations": int(env.mj_model.opt.iterations), "ls_iterations": int(env.mj_model.opt.ls_iterations),
+               "fell_fraction": round(float(jnp.mean(s.info["fell"])), 3)}
 
 
 def reward_signal(stds, num_envs: int = 64, steps: int = 60, env_cfg=None) -> list[dict]:
