@@ -12,8 +12,8 @@ def add_arguments(p):
     p.add_argument("--stds", type=float, nargs="+", default=[1.0, 0.5, 0.3], help="(reward) action stds")
     p.add_argument("--num-envs", "--num_envs", type=int, nargs="+", default=[4096], dest="num_envs")
     p.add_argument("--steps", type=int, default=50, help="timed policy steps per size (after compile)")
-    p.add_argument("--gin", nargs="*", default=[], help="gin files (default: stage-1 defaults)")
-    p.add_argument("--gin_param", nargs="*", default=[])
+    p.add_argument("--gin", action="extend", nargs="+", default=[], help="gin files (default: stage-1 defaults)")
+    p.add_argument("--gin_param", action="extend", nargs="+", default=[], metavar="K=V")
     p.add_argument("--out", default=None, help="append JSON lines here")
 
 

@@ -52,8 +52,8 @@ def add_arguments(p):
     for name in ("push", "friction", "payload", "gain"):
         p.add_argument(f"--{name}", type=float, nargs="+", default=None, help=f"robustness: {name} values")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--gin", nargs="*", default=[], help="env gin files (default: the policy's own env config)")
-    p.add_argument("--gin_param", nargs="*", default=[])
+    p.add_argument("--gin", action="extend", nargs="+", default=[], help="env gin files (default: the policy's own env config)")
+    p.add_argument("--gin_param", action="extend", nargs="+", default=[], metavar="K=V")
 
 
 def _check_args(a):

@@ -13,10 +13,10 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--gin", action="append", default=[], metavar="FILE",
-                   help="gin config file(s), e.g. experiments/configs/stage1.gin (repeatable)")
-    p.add_argument("--gin_param", action="append", default=[], metavar="K=V",
-                   help="extra gin binding, e.g. PPOConfig.num_envs=1024 (repeatable)")
+    p.add_argument("--gin", action="extend", nargs="+", default=[], metavar="FILE",
+                   help="gin config file(s), e.g. experiments/configs/stage1.gin (several, or the flag repeated)")
+    p.add_argument("--gin_param", action="extend", nargs="+", default=[], metavar="K=V",
+                   help="extra gin bindings, e.g. PPOConfig.num_envs=1024 (several per flag, or the flag repeated)")
     p.add_argument("--vary", action="append", default=[], metavar="NAME=v1,v2,...",
                    help="a RewardWeights field (position or RewardWeights.position) and its values (repeatable)")
     p.add_argument("--mode", choices=("product", "zip"), default="product",

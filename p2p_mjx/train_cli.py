@@ -8,10 +8,10 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--gin", action="append", default=[], metavar="FILE",
-                   help="gin config file(s), e.g. experiments/configs/stage1.gin (repeatable)")
-    p.add_argument("--gin_param", action="append", default=[], metavar="K=V",
-                   help="extra gin binding, e.g. PPOConfig.num_envs=1024 (repeatable)")
+    p.add_argument("--gin", action="extend", nargs="+", default=[], metavar="FILE",
+                   help="gin config file(s), e.g. experiments/configs/stage1.gin (several, or the flag repeated)")
+    p.add_argument("--gin_param", action="extend", nargs="+", default=[], metavar="K=V",
+                   help="extra gin bindings, e.g. PPOConfig.num_envs=1024 (several per flag, or the flag repeated)")
     p.add_argument("--run_dir", required=True, help="where checkpoints, config.json and logs go")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its last checkpoint")
     p.add_argument("--init_from", metavar="DIR", help="start from another run's params + normalizer (stage 2)")

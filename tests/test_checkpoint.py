@@ -161,3 +161,12 @@ def test_corrupt_checkpoint_is_one_clear_error(capsys):
     assert "corrupt" in _cli_error(capsys, ["export", str(run), "--out", str(run / "p.npz")])
     with pytest.raises(UserError, match="already holds checkpoints"):
         train(run, EnvConfig(), TOY_CFG, num_updates=4, env=toy_env(), **Q)
+
+
+def test_cli_gin_params_several_per_flag_or_repeated():
+    """`--gin_param A=1 B=2 --gin_param C=3` binds all three (train, sweep, bench and eval alike)."""
+    argv = ["--gin", "a.gin", "b.gin", "--gin_param", "A=1", "B=2", "--gin_param", "C=3"]
+    for head in (["train", "--run_dir", "r"], ["sweep", "--run_dir", "r"], ["bench", "env"],
+                 ["eval", "single", "--out", "o"]):
+        args = cli.build_parser(head[0]).parse_args(head + argv)
+        assert args.gin == ["a.gin", "b.gin"] and args.gin_param == ["A=1", "B=2", "C=3"], head
