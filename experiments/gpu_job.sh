@@ -6,7 +6,9 @@
 #                      then raw MJX stepping (RAW=0 skips) and MuJoCo Playground's PEER_ENV (PEER=0 skips;
 #                      default G1JoystickFlatTerrain) with 8192 envs, all on this card
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
+#   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
+#   RESUME=<run.tgz>   continue this packed run (e.g. experiments/checkpoints/*.tgz) with --resume
 #   INIT=<run.tgz>     a fresh run starts from this packed run's params + normalizer (--init_from)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
 #   SKIP_INSTALL=1     the wheels are already in /tmp/site (a warm machine)
@@ -29,10 +31,11 @@ fi
 RUN=runs/stage1; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the previous job's run
 elif ls .carry/run.tgz.* >/dev/null 2>&1; then mkdir -p runs; cat .carry/run.tgz.* | tar xz -C runs; ARGS=--resume
+elif [ -n "${RESUME:-}" ]; then mkdir -p runs; tar xzf "$RESUME" -C runs || exit 1; ARGS=--resume
 elif [ -n "${INIT:-}" ]; then mkdir -p runs/init; tar xzf "$INIT" -C runs/init || exit 1; ARGS="$ARGS --init_from runs/init/stage1"; fi
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
   stamp "train $ARGS"
-  python3 -m p2p_mjx.cli train $ARGS --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress 2>&1 | quiet | tail -5
+  python3 -m p2p_mjx.cli train $ARGS ${NUM_UPDATES:+--num_updates $NUM_UPDATES} --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress 2>&1 | quiet | tail -5
   python3 - <<'PY'
 import csv
 rows = list(csv.DictReader(open("runs/stage1/metrics.csv")))
@@ -46,6 +49,7 @@ PY
   python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet
 fi
 if [ "${EVAL_N:-0}" != 0 ]; then
+  [ -f $OUT/policy.npz ] || python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet
   stamp "eval single"
   python3 -m p2p_mjx.cli eval single --policy $OUT/policy.npz --out $OUT/eval_single --n $EVAL_N 2>&1 | quiet
 fi

@@ -59,6 +59,7 @@ def run(args) -> int:
         return 0
     last = r.history[-1] if r.history else {}
     msg = "stopped at the time limit; continue with --resume" if r.stopped == "time" else "finished"
-    print(f"{r.run_dir}: {msg} at update {r.update} ({r.env_steps:.3g} env steps); "
-          f"reward/step {last.get('reward/total', float('nan')):.4g}")
+    tail = (f"reward/step {last['reward/total']:.4g}" if "reward/total" in last
+            else "no update to do (raise --num_updates to continue)")
+    print(f"{r.run_dir}: {msg} at update {r.update} ({r.env_steps:.3g} env steps); {tail}")
     return 0
