@@ -12,7 +12,8 @@
 #   INIT=<run.tgz>     a fresh run starts from this packed run's params + normalizer (--init_from)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
 #   SKIP_INSTALL=1     the wheels are already in /tmp/site (a warm machine)
-# Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/run.tgz.* (a previous job's run).
+# Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/run.tgz.* (a previous job's run),
+# optionally .jaxcache/ (a previous job's jaxcache.tgz unpacked: compiled programs of the same card).
 set -u
 T0=$(date +%s)
 stamp() { echo "[job +$(( $(date +%s) - T0 ))s] $*"; }
@@ -52,5 +53,10 @@ if [ "${EVAL_N:-0}" != 0 ]; then
   [ -f $OUT/policy.npz ] || python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet
   stamp "eval single"
   python3 -m p2p_mjx.cli eval single --policy $OUT/policy.npz --out $OUT/eval_single --n $EVAL_N 2>&1 | quiet
+fi
+# the compiled programs, to carry into a later (fresh) machine of the same card as .jaxcache/ when small
+if [ -d .jaxcache ]; then
+  kb=$(du -sk .jaxcache | cut -f1); echo "compilation cache: ${kb} kB"
+  [ "$kb" -lt 14000 ] && tar czf $OUT/jaxcache.tgz .jaxcache
 fi
 stamp "done"; ls -la $OUT
