@@ -28,7 +28,8 @@ def bench_env(sizes, steps: int, env_cfg=None, env=None):
     from p2p_mjx.config import EnvConfig
     from p2p_mjx.env import P2PEnv
 
-    env = env or P2PEnv(env_cfg or EnvConfig())  # `env`: one with P2PEnv's contract (tests)
+    if env is None:  # `env`: one with P2PEnv's contract (tests)
+        env = P2PEnv(env_cfg or EnvConfig())
     w = env.default_weights()
 
     def one(s, a, w):
