@@ -40,7 +40,7 @@ if [ "${TRAIN_MIN:-0}" != 0 ]; then
   python3 - <<'PY'
 import csv
 rows = list(csv.DictReader(open("runs/stage1/metrics.csv")))
-keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "err/position_final", "err/heading_final", "fell", "lr"]
+keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "move_end/position", "move_end/heading", "fell", "lr"]
 for r in rows[:: max(len(rows) // 15, 1)] + rows[-1:]:
     print({k: f"{float(r[k]):.4g}" for k in keys if k in r and r[k]})
 PY

@@ -67,6 +67,10 @@ class State:
     key: jax.Array
 
 
+# Per-step metrics that are nonzero only at the end of a moving period (see P2PEnv._error_metrics).
+MOVE_END_METRICS = ("move_end/count", "move_end/position", "move_end/heading")
+
+
 class P2PEnv:
     """AzureLoong point-to-point walking. `reset(key)` and `step(state, action, weights)` are pure."""
 
@@ -219,9 +223,9 @@ class P2PEnv:
         steps = state.info["steps"] + 1
         truncation = (steps >= cfg.episode_steps) & ~fell
         done = fell | truncation
-        cmd, _ = commands.advance(cmd, k_cmd, meas["pos"][:2], yaw, cfg.commands, self.dt)
+        cmd, shifted = commands.advance(cmd, k_cmd, meas["pos"][:2], yaw, cfg.commands, self.dt)
         metrics = {f"reward/{k}": v for k, v in terms.items()}
-        metrics.update(self._error_metrics(state.targets, meas, yaw))
+        metrics.update(self._error_metrics(state.targets, meas, yaw, shifted & ~standing))
         new = state.replace(data=data, cmd=cmd, ctrl=ctrl, gait=gm, yaw=yaw, key=key, reward=reward,
                             done=done.astype(jnp.float32), metrics=metrics,
                             info={"truncation": truncation.astype(jnp.float32), "steps": steps,
@@ -346,14 +350,19 @@ class P2PEnv:
     @staticmethod
     def _error_metric_names():
         return ("err/position_track", "err/heading_track", "err/position_final", "err/heading_final",
-                "standing", "fell")
+                "standing", "fell", *MOVE_END_METRICS)
 
-    def _error_metrics(self, t: Targets, meas, yaw) -> dict:
+    def _error_metrics(self, t: Targets, meas, yaw, move_end) -> dict:
+        e_pos = jnp.linalg.norm(t.p_end - meas["pos"][:2])
+        e_yaw = jnp.abs(t.th_end - yaw)
+        m = move_end.astype(jnp.float32)  # this step ended a moving period (the clock shifted)
         return {"err/position_track": jnp.linalg.norm(t.p_hat - meas["pos"][:2]),
                 "err/heading_track": jnp.abs(t.th_hat - yaw),
-                "err/position_final": jnp.linalg.norm(t.p_end - meas["pos"][:2]),
-                "err/heading_final": jnp.abs(t.th_end - yaw),
-                "standing": t.standing.astype(jnp.float32), "fell": self._fell(meas).astype(jnp.float32)}
+                "err/position_final": e_pos, "err/heading_final": e_yaw,
+                "standing": t.standing.astype(jnp.float32), "fell": self._fell(meas).astype(jnp.float32),
+                # event-weighted: the trainer logs sum(position) / sum(count) (ppo.event_means), i.e. the
+                # mean error to the commanded end pose at the moment each move's period ends
+                "move_end/count": m, "move_end/position": m * e_pos, "move_end/heading": m * e_yaw}
 
     # ------------------------------------------------------------------------ scripted commands
     def set_script(self, state: State, xis, durations) -> State:

@@ -12,6 +12,7 @@ PANELS = (
     ("episode return", ("episode/return",)),
     ("episode length (steps)", ("episode/length",)),
     ("tracking errors", ("err/",)),
+    ("error when a move's period ends", ("move_end/position", "move_end/heading")),
     ("reward terms (weighted)", ("reward/",)),
     ("losses", ("loss/policy_loss", "loss/v_loss", "loss/entropy_loss")),
     ("KL and learning rate", ("loss/kl_mean", "lr")),

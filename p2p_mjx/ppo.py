@@ -188,6 +188,21 @@ def place(ts: TrainState, mesh: Mesh) -> TrainState:
     return jax.tree.map(put, ts, state_shardings(mesh, ts))
 
 
+def event_means(m: dict, axis_name=None) -> dict:
+    """The env's move-end metrics as means over events, not steps: "move_end/count" is 1 on the step
+    that ends a moving period, "move_end/position|heading" the error there (else 0). Returns the number
+    of moves that ended (over all robots and steps of the rollout) and the mean error over them, NaN
+    when none ended. `axis_name`: also sum over the devices of that shard_map axis."""
+    if "move_end/count" not in m:
+        return {}
+    total = (lambda x: jax.lax.psum(jnp.sum(x), axis_name)) if axis_name else jnp.sum
+    n = total(m["move_end/count"])
+    out = {"move_end/count": n}
+    for k in ("move_end/position", "move_end/heading"):
+        out[k] = jnp.where(n > 0, total(m[k]) / jnp.maximum(n, 1.0), jnp.nan)
+    return out
+
+
 def make_train_step(env, cfg: PPOConfig, mesh: Mesh):
     """Returns `step(ts, weights) -> (ts, metrics)`, jitted, ts donated; metrics are replicated scalars."""
     # fields that don't enter the step: runs differing only in them share one compilation
@@ -272,6 +287,7 @@ def _make_train_step(env, cfg: PPOConfig, mesh: Mesh):
         metrics = {f"loss/{k}": v.mean() for k, v in loss_m.items()}
         metrics["loss/kl_last"] = loss_m["kl_mean"][-1, -1]
         metrics.update({k: pmean(v.mean()) for k, v in stats["metrics"].items()})
+        metrics.update(event_means(stats["metrics"], AXIS))
         metrics["reward/total"] = pmean(stats["reward"].mean())  # per policy step
         n_ep = jax.lax.psum(stats["episodes"].sum(), AXIS)
         metrics["episode/count"] = n_ep

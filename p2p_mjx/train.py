@@ -35,7 +35,7 @@ from p2p_mjx.config import EnvConfig, PPOConfig, config_hash
 METRICS_CSV = "metrics.csv"
 # what the progress bar shows (when the env reports it)
 _BAR = {"reward/total": "rew", "episode/return": "ep_ret", "err/position": "e_pos", "err/heading": "e_yaw",
-        "err/position_track": "e_pos", "err/heading_track": "e_yaw", "lr": "lr"}
+        "err/position_track": "e_pos", "err/heading_track": "e_yaw", "move_end/position": "e_end", "lr": "lr"}
 
 
 class TrainingDiverged(UserError):
@@ -93,6 +93,14 @@ class _Logs:
         if new:
             self.fields = ["update", "env_steps", "wall_s"] + sorted(k for k in row if k not in
                                                                      ("update", "env_steps", "wall_s"))
+        elif any(k not in self.fields for k in row):  # a resumed run logs a column its old rows lack:
+            with self.path.open() as f:                 # widen the header, old rows get empty cells
+                rows = list(csv.DictReader(f))
+            self.fields = self.fields + sorted(k for k in row if k not in self.fields)
+            with self.path.open("w", newline="") as f:
+                w = csv.DictWriter(f, self.fields)
+                w.writeheader()
+                w.writerows(rows)
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, self.fields, extrasaction="ignore")
             if new:

@@ -169,3 +169,28 @@ def test_scripted_commands_via_env(env_det):
     R = np.array([[np.cos(batch.cmd.start_yaw[0]), -np.sin(batch.cmd.start_yaw[0])],
                   [np.sin(batch.cmd.start_yaw[0]), np.cos(batch.cmd.start_yaw[0])]])
     np.testing.assert_allclose(batch.targets.p_end[0], batch.cmd.start_xy[0] + R @ np.array([0.4, -0.1]), atol=1e-5)
+
+
+def test_move_end_metrics_only_on_the_step_that_ends_a_move(env_det):
+    """move_end/count is 1 on the step whose clock shift ends a moving period (0 when a standing
+    period ends, 0 mid-period), and move_end/position|heading are then the distance and heading error
+    to that period's end pose, p_end and th_end as they were before the step."""
+    ce, env = env_det, env_det.env
+    one = jax.tree.map(lambda x: x[0], ce.reset(ce.keys(6)))
+    one = env.set_script(one, [[0.3, 0.1, -0.2]], [0.9])
+    n0 = int(round(float(one.cmd.T0) / DT))
+    one = one.replace(cmd=one.cmd.replace(k_timer=jnp.int32(n0 - 1)))  # the standing period ends next
+    st = ce.step(jax.tree.map(lambda x: jnp.stack([x] * 8), one), ce.zeros(), ce.weights)
+    assert not bool(st.targets.standing[0])  # the scripted move is running now
+    np.testing.assert_array_equal(st.metrics["move_end/count"], 0.0)  # a standing period ended
+    st = ce.step(st, ce.zeros(), ce.weights)
+    np.testing.assert_array_equal(st.metrics["move_end/count"], 0.0)  # mid-move
+    n1 = int(round(0.9 / DT))
+    before = st.replace(cmd=st.cmd.replace(k_timer=jnp.full_like(st.cmd.k_timer, n1 - 1)))
+    after = ce.step(before, ce.zeros(), ce.weights)
+    np.testing.assert_array_equal(after.metrics["move_end/count"], 1.0)
+    e_pos = np.linalg.norm(np.asarray(before.targets.p_end) - np.asarray(after.data.qpos[:, :2]), axis=1)
+    e_yaw = np.abs(np.asarray(before.targets.th_end) - np.asarray(after.yaw))
+    np.testing.assert_allclose(after.metrics["move_end/position"], e_pos, rtol=1e-5)
+    np.testing.assert_allclose(after.metrics["move_end/heading"], e_yaw, rtol=1e-5, atol=1e-7)
+    assert np.all(e_pos > 0.2)  # zero actions: the robot is still near the start, 0.32 m from the end pose

@@ -137,3 +137,31 @@ def test_smoke_config_trains_on_the_real_env():
     names = set(h[0])
     assert {f"reward/{k}" for k in env_cfg.rewards.as_dict()} <= names
     assert any(k.startswith("err/position") for k in names) and any(k.startswith("err/heading") for k in names)
+
+
+def test_event_means_average_over_moves_not_steps():
+    """Two moves end in a (T=3, n=2) rollout, with errors 0.2 and 0.4 m: the logged mean is 0.3 m,
+    not the per-step mean 0.1; no move ending gives NaN; other envs' metrics give nothing."""
+    import jax.numpy as jnp
+    from p2p_mjx.ppo import event_means
+    count = jnp.array([[0.0, 1.0], [0.0, 0.0], [1.0, 0.0]])
+    pos = jnp.array([[0.0, 0.2], [0.0, 0.0], [0.4, 0.0]])
+    out = event_means({"move_end/count": count, "move_end/position": pos, "move_end/heading": 0.5 * pos})
+    assert float(out["move_end/count"]) == 2.0
+    np.testing.assert_allclose(float(out["move_end/position"]), 0.3, rtol=1e-6)
+    np.testing.assert_allclose(float(out["move_end/heading"]), 0.15, rtol=1e-6)
+    none = event_means({"move_end/count": 0 * count, "move_end/position": pos, "move_end/heading": pos})
+    assert float(none["move_end/count"]) == 0.0 and np.isnan(float(none["move_end/position"]))
+    assert event_means({"err/position": pos}) == {}
+
+
+def test_metrics_csv_widens_for_a_new_column(tmp_path):
+    """A resumed run that logs a column the old rows lack keeps every old row and value."""
+    import csv
+    from p2p_mjx.train import _Logs
+    logs = _Logs(tmp_path, 0, 0, tensorboard=False)
+    logs.write({"update": 1, "env_steps": 10, "wall_s": 1.0, "a": 0.5})
+    logs = _Logs(tmp_path, 1, 10, tensorboard=False)  # resume at update 1
+    logs.write({"update": 2, "env_steps": 20, "wall_s": 2.0, "a": 0.25, "b": 7.0})
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert [(r["update"], r["a"], r["b"]) for r in rows] == [("1", "0.5", ""), ("2", "0.25", "7.0")]
