@@ -20,6 +20,7 @@ import csv
 import dataclasses
 import functools
 import math
+import os
 import pathlib
 import time
 
@@ -97,10 +98,12 @@ class _Logs:
             with self.path.open() as f:                 # widen the header, old rows get empty cells
                 rows = list(csv.DictReader(f))
             self.fields = self.fields + sorted(k for k in row if k not in self.fields)
-            with self.path.open("w", newline="") as f:
+            tmp = self.path.with_suffix(".csv.tmp")  # atomic: a crash here leaves the old file whole
+            with tmp.open("w", newline="") as f:
                 w = csv.DictWriter(f, self.fields)
                 w.writeheader()
                 w.writerows(rows)
+            os.replace(tmp, self.path)
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, self.fields, extrasaction="ignore")
             if new:
