@@ -5,6 +5,8 @@
 #   BENCH=1            p2p-mjx bench env at BENCH_SIZES (default 4096 8192 16384 32768; BENCH_TIMEOUT s, default 280),
 #                      then raw MJX stepping (RAW=0 skips) and MuJoCo Playground's PEER_ENV (PEER=0 skips;
 #                      default G1JoystickFlatTerrain) with 8192 envs, all on this card
+#   SWEEP=1            p2p-mjx bench sweep: K = 4 reward variants (2048 robots each, SWEEP_UPDATES updates, default
+#                      20) in one program vs one after another (SWEEP_TIMEOUT s, default 330)
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
@@ -28,6 +30,11 @@ if [ "${BENCH:-0}" = 1 ]; then
   timeout ${BENCH_TIMEOUT:-280} python3 -m p2p_mjx.cli bench env --num-envs ${BENCH_SIZES:-4096 8192 16384 32768} --steps 20 --out $OUT/bench_env.jsonl 2>&1 | quiet | tail -8
   [ "${RAW:-1}" = 1 ] && { stamp "raw MJX"; timeout 80 python3 .bench/mjx_raw_limit.py .bench/azureloong.json 8192 2>&1 | grep '^{' | tee $OUT/raw_limit.jsonl; }
   [ "${PEER:-1}" = 1 ] && { stamp "peer"; timeout 100 python3 .bench/peer_playground.py ${PEER_ENV:-G1JoystickFlatTerrain} 8192 2>&1 | grep -E '^\{' | tee $OUT/peer.jsonl; }
+fi
+if [ "${SWEEP:-0}" = 1 ]; then  # K = 4 variants in one program vs 4 runs one after another (docs/SWEEPS.md)
+  stamp "bench sweep"
+  timeout ${SWEEP_TIMEOUT:-330} python3 -m p2p_mjx.cli bench sweep --gin experiments/configs/fast.gin --gin_param PPOConfig.num_envs=2048 \
+    --vary position_log=0,4 --vary stop=0,5 --num_updates ${SWEEP_UPDATES:-20} --out $OUT/bench_sweep.jsonl 2>&1 | quiet | tail -3
 fi
 RUN=runs/stage1; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the previous job's run

@@ -7,14 +7,19 @@ import time
 
 
 def add_arguments(p):
-    p.add_argument("what", choices=["env", "reward"],
-                   help="env: step throughput; reward: mean reward per step under random actions of --stds")
+    p.add_argument("what", choices=["env", "reward", "sweep"],
+                   help="env: step throughput; reward: mean reward per step under random actions of --stds; "
+                        "sweep: K --vary variants in one program vs the same K runs one after another")
     p.add_argument("--stds", type=float, nargs="+", default=[1.0, 0.5, 0.3], help="(reward) action stds")
     p.add_argument("--num-envs", "--num_envs", type=int, nargs="+", default=[4096], dest="num_envs")
     p.add_argument("--steps", type=int, default=50, help="timed policy steps per size (after compile)")
     p.add_argument("--gin", action="extend", nargs="+", default=[], help="gin files (default: stage-1 defaults)")
     p.add_argument("--gin_param", action="extend", nargs="+", default=[], metavar="K=V")
     p.add_argument("--out", default=None, help="append JSON lines here")
+    p.add_argument("--vary", action="append", default=[], metavar="NAME=v1,v2,...",
+                   help="(sweep) a RewardWeights field and its values, as `p2p-mjx sweep` (repeatable)")
+    p.add_argument("--num_updates", type=int, default=10, help="(sweep) updates per variant")
+    p.add_argument("--run_dir", default=None, help="(sweep) where both trainings write (default: a temp dir)")
 
 
 def bench_env(sizes, steps: int, env_cfg=None, env=None):
@@ -88,10 +93,61 @@ def reward_signal(stds, num_envs: int = 64, steps: int = 60, env_cfg=None) -> li
     return out
 
 
+def bench_sweep(env_cfg, ppo_cfg, names, weight_list, seeds, num_updates: int, run_dir, env=None) -> dict:
+    """Wall-clock of K reward-weight variants trained in one vmapped program (`sweep.train_sweep`)
+    vs the same K runs trained one after another with `train` in the same process. The sequential
+    runs share one compilation (weights are data), so the comparison is not inflated by K compiles;
+    both totals include their compiles, and the first update's time (compile + 1 update) is given too."""
+    import dataclasses
+    import pathlib
+
+    import jax
+
+    from p2p_mjx import sweep
+    from p2p_mjx.train import make_env, train
+
+    ws = list(weight_list)
+    run_dir = pathlib.Path(run_dir)
+    env = env if env is not None else make_env(env_cfg)  # `env`: one with P2PEnv's contract (tests)
+    t0 = time.perf_counter()
+    res = sweep.train_sweep(env_cfg, ppo_cfg, ws, num_updates, seeds=seeds, run_dir=run_dir / "one_program",
+                            names=names, env=env, progress=False)
+    one = time.perf_counter() - t0
+    first_seq, t0 = [], time.perf_counter()
+    for n, w, sd in zip(names, ws, seeds):
+        r = train(run_dir / "sequential" / n, env_cfg, dataclasses.replace(ppo_cfg, seed=sd), num_updates=num_updates,
+                  env=env, weights=sweep.as_weights(w), progress=False, tensorboard=False)
+        first_seq.append(r.history[0]["wall_s"])
+    seq = time.perf_counter() - t0
+    return {"K": len(names), "variants": names, "num_envs_per_variant": ppo_cfg.num_envs, "num_updates": num_updates,
+            "one_program_s": round(one, 2), "sequential_s": round(seq, 2), "speedup": round(seq / one, 2),
+            "one_program_first_update_s": round(res.variants[0].history[0]["wall_s"], 1),
+            "sequential_first_update_s": [round(x, 1) for x in first_seq],
+            "device": str(jax.devices()[0].device_kind)}
+
+
 def run(args):
     from p2p_mjx.config import load_gin
 
-    env_cfg, _ = load_gin(args.gin, args.gin_param)
+    env_cfg, ppo_cfg = load_gin(args.gin, args.gin_param)
+    if args.what == "sweep":
+        import tempfile
+
+        from p2p_mjx.errors import UserError
+        if not args.vary:
+            raise UserError("bench sweep: give at least one --vary NAME=v1,v2,...")
+        if args.num_updates <= 0:
+            raise UserError(f"--num_updates: expected > 0, got {args.num_updates}")
+        from p2p_mjx.sweep_cli import variants
+        names, ws, seeds = variants(env_cfg, args.vary, "product", None, ppo_cfg.seed)
+        with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
+            r = bench_sweep(env_cfg, ppo_cfg, names, ws, seeds, args.num_updates, args.run_dir or tmp)
+        line = json.dumps(r)
+        print(line, flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(line + "\n")
+        return
     if args.what == "reward":
         for r in reward_signal(args.stds, env_cfg=env_cfg):
             print(json.dumps(r), flush=True)

@@ -42,3 +42,25 @@ def test_bench_rejects_non_positive_sizes():
     args = types.SimpleNamespace(what="env", gin=[], gin_param=[], num_envs=[8, 0], steps=2, out=None, stds=[])
     with pytest.raises(UserError, match="--num-envs"):
         bench.run(args)
+
+
+def test_bench_sweep_times_one_program_and_sequential_runs(tmp_path):
+    """Both trainings run K variants to the same update and leave one run directory per variant."""
+    from p2p_mjx.config import EnvConfig
+    from train_fixtures import TOY_CFG
+    ws = [{"position": 1.0, "effort": -0.01}, {"position": 2.0, "effort": -0.01}]
+    r = bench.bench_sweep(EnvConfig(), TOY_CFG, ["a", "b"], ws, [0, 1], 2, tmp_path, env=ToyEnv())
+    assert r["K"] == 2 and r["variants"] == ["a", "b"] and r["num_updates"] == 2
+    assert r["one_program_s"] > 0 and r["sequential_s"] > 0 and len(r["sequential_first_update_s"]) == 2
+    assert r["speedup"] == pytest.approx(r["sequential_s"] / r["one_program_s"], rel=0.05)
+    for part in ("one_program", "sequential"):
+        for name in ("a", "b"):
+            rows = (tmp_path / part / name / "metrics.csv").read_text().splitlines()
+            assert rows[-1].split(",")[0] == "2", (part, name)  # trained to update 2
+
+
+def test_bench_sweep_needs_a_vary():
+    from p2p_mjx.errors import UserError
+    args = types.SimpleNamespace(what="sweep", gin=[], gin_param=[], vary=[], num_updates=2, run_dir=None, out=None)
+    with pytest.raises(UserError, match="--vary"):
+        bench.run(args)
