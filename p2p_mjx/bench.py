@@ -126,6 +126,15 @@ def bench_sweep(env_cfg, ppo_cfg, names, weight_list, seeds, num_updates: int, r
             "device": str(jax.devices()[0].device_kind)}
 
 
+def _emit(row: dict, out) -> None:
+    """Print one JSON line and append it to `out` (when given)."""
+    line = json.dumps(row)
+    print(line, flush=True)
+    if out:
+        with open(out, "a") as f:
+            f.write(line + "\n")
+
+
 def run(args):
     from p2p_mjx.config import load_gin
 
@@ -142,11 +151,7 @@ def run(args):
         names, ws, seeds = variants(env_cfg, args.vary, "product", None, ppo_cfg.seed)
         with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
             r = bench_sweep(env_cfg, ppo_cfg, names, ws, seeds, args.num_updates, args.run_dir or tmp)
-        line = json.dumps(r)
-        print(line, flush=True)
-        if args.out:
-            with open(args.out, "a") as f:
-                f.write(line + "\n")
+        _emit(r, args.out)
         return
     if args.what == "reward":
         for r in reward_signal(args.stds, env_cfg=env_cfg):
@@ -156,8 +161,4 @@ def run(args):
         from p2p_mjx.errors import UserError
         raise UserError(f"--num-envs: expected positive sizes, got {args.num_envs}")
     for r in bench_env(args.num_envs, args.steps, env_cfg):
-        line = json.dumps(r)
-        print(line, flush=True)
-        if args.out:
-            with open(args.out, "a") as f:
-                f.write(line + "\n")
+        _emit(r, args.out)

@@ -71,16 +71,10 @@ class _Logs:
         self.path = run_dir / METRICS_CSV
         self.fields = None
         if self.path.exists():  # resume: drop rows past the checkpoint (written after it, then lost)
-            with self.path.open() as f:
-                rows = list(csv.DictReader(f))
+            rows = self._read()
             if rows:
                 self.fields = list(rows[0].keys())
-                rows = [r for r in rows if int(r["update"]) <= start_update]
-            with self.path.open("w", newline="") as f:
-                if self.fields:
-                    w = csv.DictWriter(f, self.fields)
-                    w.writeheader()
-                    w.writerows(rows)
+            self._rewrite([r for r in rows if int(r["update"]) <= start_update])
         self.tb = None
         if tensorboard:
             try:
@@ -89,21 +83,29 @@ class _Logs:
             except ImportError:
                 pass
 
+    def _read(self) -> list[dict]:
+        with self.path.open() as f:
+            return list(csv.DictReader(f))
+
+    def _rewrite(self, rows: list[dict]) -> None:
+        """Replace the file by self.fields' header and `rows`, atomically (a crash keeps the old file)."""
+        tmp = self.path.with_suffix(".csv.tmp")
+        with tmp.open("w", newline="") as f:
+            if self.fields:
+                w = csv.DictWriter(f, self.fields)
+                w.writeheader()
+                w.writerows(rows)
+        os.replace(tmp, self.path)
+
     def write(self, row: dict) -> None:
         new = self.fields is None
         if new:
             self.fields = ["update", "env_steps", "wall_s"] + sorted(k for k in row if k not in
                                                                      ("update", "env_steps", "wall_s"))
         elif any(k not in self.fields for k in row):  # a resumed run logs a column its old rows lack:
-            with self.path.open() as f:                 # widen the header, old rows get empty cells
-                rows = list(csv.DictReader(f))
+            rows = self._read()                         # widen the header, old rows get empty cells
             self.fields = self.fields + sorted(k for k in row if k not in self.fields)
-            tmp = self.path.with_suffix(".csv.tmp")  # atomic: a crash here leaves the old file whole
-            with tmp.open("w", newline="") as f:
-                w = csv.DictWriter(f, self.fields)
-                w.writeheader()
-                w.writerows(rows)
-            os.replace(tmp, self.path)
+            self._rewrite(rows)
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, self.fields, extrasaction="ignore")
             if new:
