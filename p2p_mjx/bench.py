@@ -61,6 +61,7 @@ def bench_env(sizes, steps: int, env_cfg=None, env=None):
         yield {"num_envs": n, "policy_steps_per_s": round(sps), "physics_steps_per_s": round(sps * env.cfg.substeps),
                "compile_s": round(compile_s, 1), "device": str(jax.devices()[0].device_kind),
                "iterations": int(env.mj_model.opt.iterations), "ls_iterations": int(env.mj_model.opt.ls_iterations),
+               "cone": "elliptic" if env.mj_model.opt.cone == 1 else "pyramidal",
                "fell_fraction": round(float(jnp.mean(s.info["fell"])), 3)}
 
 

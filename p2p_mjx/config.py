@@ -193,10 +193,15 @@ class EnvConfig(_Validated):
     # Solver overrides of robot_xml's <option> (0 = keep the XML's): benchmarked in docs/BENCHMARKS.md
     solver_iterations: int = 0
     ls_iterations: int = 0
+    cone: str = ""  # "" = the XML's (elliptic), or "pyramidal" / "elliptic"
     commands: CommandConfig = dataclasses.field(default_factory=lambda: CommandConfig())
     noise: NoiseConfig = dataclasses.field(default_factory=lambda: NoiseConfig())
     randomization: RandomizationConfig = dataclasses.field(default_factory=lambda: RandomizationConfig())
     rewards: RewardWeights = dataclasses.field(default_factory=lambda: RewardWeights())
+
+    def validate(self):
+        if self.cone not in ("", "pyramidal", "elliptic"):
+            raise ConfigError(f"EnvConfig.cone: expected '', 'pyramidal' or 'elliptic', got {self.cone!r}")
 
     @property
     def dt(self) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
@@ -82,6 +83,9 @@ class P2PEnv:
             self.mj_model.opt.iterations = cfg.solver_iterations
         if cfg.ls_iterations:
             self.mj_model.opt.ls_iterations = cfg.ls_iterations
+        if cfg.cone:
+            self.mj_model.opt.cone = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
+                                      "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}[cfg.cone]
         # MJX's default device is jax.devices()[0]: another process's device in a multi-process run
         self.mx = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
         self.script_len = script_len

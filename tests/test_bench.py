@@ -13,7 +13,7 @@ from toy_env import ToyEnv
 class _BenchToy(ToyEnv):
     """The toy task plus the three things the benchmark reads from a P2PEnv."""
     cfg = types.SimpleNamespace(substeps=5)
-    mj_model = types.SimpleNamespace(opt=types.SimpleNamespace(iterations=2, ls_iterations=5))
+    mj_model = types.SimpleNamespace(opt=types.SimpleNamespace(iterations=2, ls_iterations=5, cone=1))
 
     def step(self, s, action, w):
         s = super().step(s, action, w)
@@ -33,7 +33,7 @@ def test_bench_env_streams_one_row_per_size():
     for r in (first, *rest):
         assert r["policy_steps_per_s"] > 0
         assert abs(r["physics_steps_per_s"] - 5 * r["policy_steps_per_s"]) <= 5  # both rounded
-        assert (r["iterations"], r["ls_iterations"]) == (2, 5)
+        assert (r["iterations"], r["ls_iterations"], r["cone"]) == (2, 5, "elliptic")
         assert r["fell_fraction"] == 0.0 and r["compile_s"] >= 0
 
 

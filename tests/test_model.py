@@ -163,3 +163,58 @@ def test_stands_5s_mjx(model, spec):
     assert np.all(np.isfinite(traj))
     _assert_stood(spec, np.asarray(d.qpos))
     assert traj[:, 2].min() > NOMINAL_BASE_HEIGHT - 0.02  # never sank/fell on the way
+
+
+def _steady_penetration_mm(model, spec, mu, cone=None):
+    """Mean deepest foot-floor penetration over the last 2 s of a 3 s stand (PD of the stand tests)
+    with foot and floor friction set to mu (what randomization does)."""
+    m = load_model()
+    if cone is not None:
+        m.opt.cone = cone
+    m.geom_friction[list(spec.foot_geom_ids) + [spec.floor_geom_id], 0] = mu
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.default_qpos_full()
+    depth = []
+    for _ in range(1500):
+        d.ctrl[:] = _pd(spec, d.qpos[7:], d.qvel[6:])
+        mujoco.mj_step(m, d)
+        depth.append(max([-d.contact[i].dist for i in range(d.ncon)] + [0.0]))
+    return 1000 * float(np.mean(depth[500:]))
+
+
+@pytest.mark.parametrize("mu", [1.0, 3.0])
+def test_feet_do_not_sink(model, spec, mu):
+    # Over the whole randomized friction range U[0.1, 3] the floor stays hard: the shipped elliptic
+    # cones keep a standing robot's soles within 3 mm of the surface ...
+    assert model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert _steady_penetration_mm(model, spec, mu) < 3.0
+
+
+def test_pyramidal_cones_sink_at_high_friction(model, spec):
+    # ... while pyramidal cones (regularization ~ mu^2) let them sink centimetres at mu = 3: the
+    # reason the model is elliptic (the first trained policies stood in 4-7 cm of floor).
+    assert _steady_penetration_mm(model, spec, 3.0, cone=mujoco.mjtCone.mjCONE_PYRAMIDAL) > 20.0
+
+
+def test_feet_do_not_sink_in_mjx_env():
+    # The training env at mu = 3, zero actions (data-sheet PD at the default pose, so the robot rocks
+    # on its sole edges): the ankles (nominally 0.07 m above the sole) stay within 2.5 cm of that at
+    # the deepest and 1 cm on average after touch-down. Pyramidal cones gave 0.005-0.05 m here.
+    import dataclasses
+
+    from p2p_mjx.config import EnvConfig, RandomizationConfig
+    from p2p_mjx.env import P2PEnv
+    rnd = RandomizationConfig(ground_friction=(3.0, 3.0), pd_delay_max=0, foot_force=0.0)
+    env = P2PEnv(dataclasses.replace(EnvConfig(), randomization=rnd))
+    w = env.default_weights()
+    feet = jnp.asarray(env.spec.foot_body_ids)
+
+    @jax.jit
+    def run(key):
+        def body(s, _):
+            s = env.step(s, jnp.zeros(12), w)
+            return s, s.data.xpos[feet, 2]
+        return jax.lax.scan(body, env.reset(key), None, length=60)[1]
+
+    z = np.asarray(run(jax.random.PRNGKey(0)))[20:]  # after the 4 cm drop of the reset has landed
+    assert z.min() > 0.045 and z.mean() > 0.06, (z.min(), z.mean())
