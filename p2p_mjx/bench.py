@@ -1,5 +1,6 @@
-"""`p2p-mjx bench env`: throughput of the full environment step (physics + commands + rewards +
-observations + auto-reset), vmapped over N robots, after one compile."""
+"""`p2p-mjx bench env|reward|sweep|contact`: throughput of the full environment step (physics + commands
++ rewards + observations + auto-reset), vmapped over N robots, after one compile; the reward signal of
+random actions; K variants in one program vs K runs; the contact model's sink per cone and friction."""
 from __future__ import annotations
 
 import json
@@ -7,9 +8,10 @@ import time
 
 
 def add_arguments(p):
-    p.add_argument("what", choices=["env", "reward", "sweep"],
+    p.add_argument("what", choices=["env", "reward", "sweep", "contact"],
                    help="env: step throughput; reward: mean reward per step under random actions of --stds; "
-                        "sweep: K --vary variants in one program vs the same K runs one after another")
+                        "sweep: K --vary variants in one program vs the same K runs one after another; "
+                        "contact: how deep a standing robot's feet sink into the floor per cone type and --mu")
     p.add_argument("--stds", type=float, nargs="+", default=[1.0, 0.5, 0.3], help="(reward) action stds")
     p.add_argument("--num-envs", "--num_envs", type=int, nargs="+", default=[4096], dest="num_envs")
     p.add_argument("--steps", type=int, default=50, help="timed policy steps per size (after compile)")
@@ -20,6 +22,7 @@ def add_arguments(p):
                    help="(sweep) a RewardWeights field and its values, as `p2p-mjx sweep` (repeatable)")
     p.add_argument("--num_updates", type=int, default=10, help="(sweep) updates per variant")
     p.add_argument("--run_dir", default=None, help="(sweep) where both trainings write (default: a temp dir)")
+    p.add_argument("--mu", type=float, nargs="+", default=[0.1, 1.0, 3.0], help="(contact) ground frictions")
 
 
 def bench_env(sizes, steps: int, env_cfg=None, env=None):
@@ -63,6 +66,33 @@ def bench_env(sizes, steps: int, env_cfg=None, env=None):
                "iterations": int(env.mj_model.opt.iterations), "ls_iterations": int(env.mj_model.opt.ls_iterations),
                "cone": "elliptic" if env.mj_model.opt.cone == 1 else "pyramidal",
                "fell_fraction": round(float(jnp.mean(s.info["fell"])), 3)}
+
+
+def stand_penetration_mm(mu: float, cone: str | None = None, seconds: float = 3.0, kp_scale: float = 3.0) -> dict:
+    """CPU MuJoCo: the robot starts at the default pose on the floor and a joint PD (the data sheet's
+    gains with kp x kp_scale, which can hold the pose) keeps it there, with foot and floor friction
+    set to `mu` as the randomization does. Returns the deepest foot-floor penetration (mm) over the
+    run and its mean over all but the first second (the steady sink), plus the final base height."""
+    import mujoco
+    import numpy as np
+
+    from p2p_mjx.robot import load_model, robot_spec
+    spec, m = robot_spec(), load_model()
+    if cone is not None:
+        m.opt.cone = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}[cone]
+    m.geom_friction[list(spec.foot_geom_ids) + [spec.floor_geom_id], 0] = mu
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.default_qpos_full()
+    depth, n = [], int(round(seconds / m.opt.timestep))
+    for _ in range(n):
+        d.ctrl[:] = np.clip(kp_scale * spec.kp * (spec.default_qpos - d.qpos[7:]) - spec.kd * d.qvel[6:],
+                            -spec.effort_limit, spec.effort_limit)
+        mujoco.mj_step(m, d)
+        depth.append(max([-d.contact[i].dist for i in range(d.ncon)] + [0.0]))
+    skip = int(round(1.0 / m.opt.timestep))
+    return {"cone": "elliptic" if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else "pyramidal", "mu": mu,
+            "max_mm": round(1000 * max(depth), 2), "steady_mm": round(1000 * float(np.mean(depth[skip:])), 2),
+            "base_z_end": round(float(d.qpos[2]), 4)}
 
 
 def reward_signal(stds, num_envs: int = 64, steps: int = 60, env_cfg=None) -> list[dict]:
@@ -153,6 +183,11 @@ def run(args):
         with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
             r = bench_sweep(env_cfg, ppo_cfg, names, ws, seeds, args.num_updates, args.run_dir or tmp)
         _emit(r, args.out)
+        return
+    if args.what == "contact":
+        for cone in ("elliptic", "pyramidal"):
+            for mu in args.mu:
+                _emit(stand_penetration_mm(mu, cone), args.out)
         return
     if args.what == "reward":
         for r in reward_signal(args.stds, env_cfg=env_cfg):

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from p2p_mjx.bench import stand_penetration_mm
 from p2p_mjx.robot import (ACTUATORS, DEFAULT_JOINT_POS, FEET_DEFAULT_POS_IN_BASE, NOMINAL_BASE_HEIGHT,
                            joint_kind, load_model, robot_spec)
 
@@ -165,35 +166,20 @@ def test_stands_5s_mjx(model, spec):
     assert traj[:, 2].min() > NOMINAL_BASE_HEIGHT - 0.02  # never sank/fell on the way
 
 
-def _steady_penetration_mm(model, spec, mu, cone=None):
-    """Mean deepest foot-floor penetration over the last 2 s of a 3 s stand (PD of the stand tests)
-    with foot and floor friction set to mu (what randomization does)."""
-    m = load_model()
-    if cone is not None:
-        m.opt.cone = cone
-    m.geom_friction[list(spec.foot_geom_ids) + [spec.floor_geom_id], 0] = mu
-    d = mujoco.MjData(m)
-    d.qpos[:] = spec.default_qpos_full()
-    depth = []
-    for _ in range(1500):
-        d.ctrl[:] = _pd(spec, d.qpos[7:], d.qvel[6:])
-        mujoco.mj_step(m, d)
-        depth.append(max([-d.contact[i].dist for i in range(d.ncon)] + [0.0]))
-    return 1000 * float(np.mean(depth[500:]))
-
-
 @pytest.mark.parametrize("mu", [1.0, 3.0])
 def test_feet_do_not_sink(model, spec, mu):
     # Over the whole randomized friction range U[0.1, 3] the floor stays hard: the shipped elliptic
     # cones keep a standing robot's soles within 3 mm of the surface ...
     assert model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
-    assert _steady_penetration_mm(model, spec, mu) < 3.0
+    r = stand_penetration_mm(mu)
+    assert r["cone"] == "elliptic" and r["steady_mm"] < 3.0 and r["max_mm"] < 10.0
+    assert abs(r["base_z_end"] - NOMINAL_BASE_HEIGHT) < 0.02
 
 
 def test_pyramidal_cones_sink_at_high_friction(model, spec):
     # ... while pyramidal cones (regularization ~ mu^2) let them sink centimetres at mu = 3: the
     # reason the model is elliptic (the first trained policies stood in 4-7 cm of floor).
-    assert _steady_penetration_mm(model, spec, 3.0, cone=mujoco.mjtCone.mjCONE_PYRAMIDAL) > 20.0
+    assert stand_penetration_mm(3.0, "pyramidal")["steady_mm"] > 20.0
 
 
 def test_feet_do_not_sink_in_mjx_env():
