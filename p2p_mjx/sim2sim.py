@@ -540,8 +540,23 @@ def add_arguments(p):
     p.add_argument("--bench-ticks", type=int, default=20000)
 
 
+def bench_sim_step(n_ticks: int = 2000, cfg: EnvConfig = EnvConfig()) -> float:
+    """Microseconds per bare `mj_step` of the 1 ms simulator model, the robot held at its default pose
+    by the data-sheet PD with kp x 3 (so it stays standing): the floor under the rollout's cost."""
+    m = make_model(cfg)
+    d = initial_data(m, cfg)
+    spec = robot_spec()
+    kp, kd, q0, lim = 3.0 * spec.kp, spec.kd, spec.default_qpos, spec.effort_limit
+    t0 = time.perf_counter()
+    for _ in range(n_ticks):
+        d.ctrl[:] = np.clip(kp * (q0 - d.qpos[7:]) - kd * d.qvel[6:], -lim, lim)
+        mujoco.mj_step(m, d)
+    return (time.perf_counter() - t0) / n_ticks * 1e6
+
+
 def bench(policy, n_ticks: int, cfg: EnvConfig = EnvConfig()) -> dict:
     tick = benchmark_tick(policy, n_ticks, cfg)
+    tick["sim_step_us"] = bench_sim_step(min(n_ticks, 5000), cfg)
     script = parse_script({"commands": [{"dx": 0.5, "duration": 1.8}, {"dy": 0.3, "duration": 1.8},
                                         {"dyaw": 0.6, "duration": 1.8}], "settle": 0.0}, "<bench>", cfg)
     r = run_sim2sim(policy, script, cfg)
@@ -562,6 +577,8 @@ def run(args) -> int:
         print(f"controller tick: policy ticks {b['policy_tick_us']:.0f} us (p99 {b['policy_tick_p99_us']:.0f}), "
               f"PD-only ticks {b['pd_tick_us']:.1f} us, mean {b['mean_tick_us']:.1f} us "
               f"({b['controller_real_time_factor']:.1f}x real time for the controller alone)")
+        print(f"simulator alone: {b['sim_step_us']:.1f} us per 1 ms mj_step (at most {1000 / b['sim_step_us']:.0f}x real "
+              "time for any rollout on this CPU)")
         print(f"rollout (controller + CPU MuJoCo at 1 kHz): {b['rollout_real_time_factor']:.1f}x real time"
               + (" (the policy fell; timing still valid)" if b["rollout_fell"] else ""))
         print(json.dumps(b))

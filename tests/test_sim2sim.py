@@ -146,3 +146,4 @@ def test_sim2sim_cli_with_stand_in_policy(tmp_path, capsys):
 def test_bench_runs():
     b = sim2sim.bench(StandInPolicy(scale=0.0), 200)
     assert b["policy_tick_us"] > b["pd_tick_us"] > 0 and b["rollout_real_time_factor"] > 0
+    assert 0 < b["sim_step_us"] < 1000  # a 1 ms step of this model is far below real time
