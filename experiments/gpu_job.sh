@@ -7,6 +7,11 @@
 #                      default G1JoystickFlatTerrain) with 8192 envs, all on this card
 #   SWEEP=1            p2p-mjx bench sweep: K = 4 reward variants (2048 robots each, SWEEP_UPDATES updates, default
 #                      20) in one program vs one after another (SWEEP_TIMEOUT s, default 330)
+#   ABLATION=1         reward ablation of issue 6 in one program: `p2p-mjx sweep --drop ABL_DROP` (default
+#                      position_log,velocity,stop,action_filter: base + 4 variants, ABL_ENVS robots each, default
+#                      2048) for ABL_MIN minutes (default 8), resuming runs/ablation on a warm machine; hands back
+#                      ablation/<variant>/{metrics.csv,policy.npz} and sweep.json (checkpoints stay on the machine:
+#                      5 x 13 MB does not fit the carry), and with ABL_EVAL=<n> `p2p-mjx eval single --n n` of each
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
@@ -35,6 +40,24 @@ if [ "${SWEEP:-0}" = 1 ]; then  # K = 4 variants in one program vs 4 runs one af
   stamp "bench sweep"
   timeout ${SWEEP_TIMEOUT:-330} python3 -m p2p_mjx.cli bench sweep --gin experiments/configs/fast.gin --gin_param PPOConfig.num_envs=2048 \
     --vary position_log=0,4 --vary stop=0,5 --num_updates ${SWEEP_UPDATES:-20} --out $OUT/bench_sweep.jsonl 2>&1 | quiet | tail -3
+fi
+if [ "${ABLATION:-0}" = 1 ]; then
+  AB=runs/ablation
+  if [ -f $AB/sweep.json ]; then AARGS=--resume
+  else AARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.num_envs=${ABL_ENVS:-2048} --drop ${ABL_DROP:-position_log,velocity,stop,action_filter}"; fi
+  stamp "ablation sweep $AARGS"
+  python3 -m p2p_mjx.cli sweep $AARGS --run_dir $AB ${ABL_UPDATES:+--num_updates $ABL_UPDATES} --max_minutes ${ABL_MIN:-8} --no_progress 2>&1 | quiet | tail -8
+  if [ "${ABL_EVAL:-0}" != 0 ]; then  # every variant in one process: one compile of the protocol's rollout
+    stamp "eval single of every variant (n=$ABL_EVAL per group)"
+    python3 -c "from p2p_mjx import sweep; import sys
+for n, r in sweep.evaluate_sweep('$AB', n_per_group=$ABL_EVAL).items(): print(n, (sys.stdout.flush() or ''))" 2>&1 | quiet
+  fi
+  mkdir -p $OUT/ablation && cp $AB/sweep.json $OUT/ablation/
+  for d in $AB/*/; do
+    v=$(basename $d); mkdir -p $OUT/ablation/$v; cp $d/metrics.csv $d/config.json $OUT/ablation/$v/
+    [ -f $d/policy.npz ] || python3 -m p2p_mjx.cli export $d --out $d/policy.npz 2>&1 | quiet
+    cp $d/policy.npz $OUT/ablation/$v/; [ -d $d/eval_single ] && cp -r $d/eval_single $OUT/ablation/$v/ && cat $d/eval_single/table.md
+  done
 fi
 RUN=runs/stage1; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the previous job's run

@@ -162,6 +162,7 @@ class SweepResult:
     wall_s: float  # whole sweep, compile included
     variants: list[Variant]
     state: object | None = None  # stacked TrainState (return_state=True)
+    stopped: str = "done"  # "done" (reached num_updates or all diverged) or "time" (max_minutes)
 
     def params(self, k: int):
         """Variant k's PPONetworkParams (needs return_state=True)."""
@@ -181,15 +182,67 @@ def _labels(weight_list, names):
     return names
 
 
+def resume_args(run_dir) -> dict:
+    """The arguments that continue the sweep in `run_dir` (its sweep.json and the variants' saved
+    configs): env_cfg, ppo_cfg (variant 0's, seed aside), weight_list, seeds, names, diverged and
+    num_updates (the sweep's target; pass another to go further)."""
+    from p2p_mjx.checkpoint import load_config
+    from p2p_mjx.cli import UserError
+    d = read_sweep(run_dir)
+    if not d["variants"]:
+        raise UserError(f"{run_dir}: {SWEEP_JSON} lists no variants")
+    cfgs = [load_config(v["dir"])[:2] for v in d["variants"]]
+    return {"env_cfg": cfgs[0][0], "ppo_cfg": cfgs[0][1],
+            "weight_list": [v.get("weights") or e.rewards for v, (e, _) in zip(d["variants"], cfgs)],
+            "seeds": [int(v["seed"]) for v in d["variants"]], "names": [v["name"] for v in d["variants"]],
+            "diverged": [v.get("diverged_at") for v in d["variants"]], "num_updates": int(d["num_updates"])}
+
+
+def _restore_stacked(ts, variants, mesh):
+    """The stacked fresh state `ts` with every variant's params, optimizer, normalizer, key and update
+    counter read from its latest checkpoint (env states stay fresh: sweeps do not save them)."""
+    from p2p_mjx.checkpoint import Checkpointer
+    from p2p_mjx.cli import UserError
+    host = jax.device_get(ts)
+    rows, updates, walls = [], [], []
+    for k, v in enumerate(variants):
+        ck = Checkpointer(v.run_dir, read_only=True) if (v.run_dir / "checkpoints").is_dir() else None
+        if ck is None or ck.latest_step() is None:
+            if v.diverged_at is not None:  # diverged before its first checkpoint: stays dead, fresh row
+                rows.append(unstack(host, k))
+                updates.append(0)
+                walls.append(0.0)
+                continue
+            raise UserError(f"{v.run_dir}: no checkpoint to resume from")
+        r, meta = ck.restore(unstack(host, k), prefixes=(".params", ".opt_state", ".normalizer", ".key", ".update"))
+        rows.append(r)
+        updates.append(int(meta["update"]))
+        walls.append(float(meta.get("wall_s", 0.0)))
+    alive = [u for u, v in zip(updates, variants) if v.diverged_at is None]
+    if len(set(alive)) > 1:
+        raise UserError(f"sweep variants were saved at different updates {sorted(set(alive))}; "
+                        "continue them one by one with `p2p-mjx train --resume --run_dir DIR/<name>`")
+    ts = stack(rows)
+    ts = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), ts)
+    start = alive[0] if alive else max(updates)
+    return jax.device_put(ts, _stacked_shardings(mesh, ts)), start, max(walls)
+
+
 def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, num_updates: int | None = None,
                 seeds: Sequence[int] | None = None, *, run_dir=None, names: Sequence[str] | None = None,
-                env=None, progress: bool = True, return_state: bool = False) -> SweepResult:
+                env=None, progress: bool = True, return_state: bool = False, resume: bool = False,
+                max_minutes: float | None = None, diverged: Sequence | None = None) -> SweepResult:
     """Train K = len(weight_list) variants in one vmapped program; see the module docstring.
 
     weight_list: RewardWeights (or complete {term: value} dicts), one per variant. seeds: one int per
     variant (default: PPOConfig.seed for all: common random numbers, variants differ only in weights).
     run_dir: where per-variant run directories go (None: nothing is written; histories returned).
     env: inject an env with P2PEnv's contract (tests); default `train.make_env(env_cfg)`.
+    resume: continue the sweep already in run_dir from its variants' last checkpoints (pass
+      `**resume_args(run_dir)`); fresh episodes, as a resumed run without saved env states.
+    max_minutes: stop after the update that crosses this wall-clock, with a checkpoint of every
+      variant (so a sweep spans several time-limited jobs).
+    diverged: per variant, the update it diverged at (None: alive), as read back by resume_args.
     """
     from p2p_mjx import ppo
     from p2p_mjx.checkpoint import Checkpointer, save_config
@@ -218,35 +271,43 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
     steps_per_update = ppo_cfg.num_envs * ppo_cfg.unroll_length
     run_dir = pathlib.Path(run_dir) if run_dir is not None else None
     variants = []
-    for n, w, s in zip(names, wdicts, seeds):
+    for k, (n, w, s) in enumerate(zip(names, wdicts, seeds)):
         vdir = run_dir / n if run_dir is not None else None
-        variants.append(Variant(n, w, s, vdir))
+        variants.append(Variant(n, w, s, vdir, diverged_at=None if diverged is None else diverged[k]))
+    if resume and run_dir is None:
+        raise ConfigError("train_sweep: resume needs the sweep's run_dir")
+    ts = init_stacked(env, ppo_cfg, mesh, seeds)
+    update, wall0 = 0, 0.0
+    if resume:
+        ts, update, wall0 = _restore_stacked(ts, variants, mesh)
     logs, ckpts, cfgs = [], [], []
     if run_dir is not None:
-        for v in variants:
-            if (v.run_dir / "checkpoints").is_dir() and any((v.run_dir / "checkpoints").iterdir()):
-                raise UserError(f"{v.run_dir}: already holds checkpoints; use a new --run_dir")
+        if not resume:
+            for v in variants:
+                if (v.run_dir / "checkpoints").is_dir() and any((v.run_dir / "checkpoints").iterdir()):
+                    raise UserError(f"{v.run_dir}: already holds checkpoints; use a new --run_dir (or --resume)")
         run_dir.mkdir(parents=True, exist_ok=True)
         for v in variants:
             v.run_dir.mkdir(parents=True, exist_ok=True)
             ecfg = dataclasses.replace(env_cfg, rewards=RewardWeights(**v.weights)) if set(v.weights) == set(_FIELDS) else env_cfg
             pcfg = dataclasses.replace(ppo_cfg, seed=v.seed, checkpoint_env_state=False)
             cfgs.append((ecfg, pcfg))
-            save_config(v.run_dir, ecfg, pcfg, observation_size=dict(env.observation_size),
-                        action_size=int(env.action_size), sweep=str(run_dir))
-            logs.append(_Logs(v.run_dir, 0, 0, tensorboard=False))
+            if not resume:
+                save_config(v.run_dir, ecfg, pcfg, observation_size=dict(env.observation_size),
+                            action_size=int(env.action_size), sweep=str(run_dir))
+            logs.append(_Logs(v.run_dir, update, update * steps_per_update, tensorboard=False))
             ckpts.append(Checkpointer(v.run_dir))
-        _write_manifest(run_dir, env_cfg, ppo_cfg, variants, 0, target)
+        _write_manifest(run_dir, env_cfg, ppo_cfg, variants, update, target)
 
-    ts = init_stacked(env, ppo_cfg, mesh, seeds)
     step_fn = make_sweep_step(env, ppo_cfg, mesh)
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=target, unit="upd", dynamic_ncols=True, desc=f"sweep K={K}")
+        bar = tqdm(total=target, initial=update, unit="upd", dynamic_ncols=True, desc=f"sweep K={K}")
     t0 = time.monotonic()
+    deadline = t0 + 60.0 * max_minutes if max_minutes else math.inf
     t_last = u_last = None
-    update = 0
+    stopped = "done"
 
     def save(u):
         host = jax.device_get(ts.replace(env_state=None, ep_return=None, ep_length=None))
@@ -256,7 +317,7 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
             ecfg, pcfg = cfgs[k]
             ckpts[k].save(u, unstack(host, k), {"env_state": False, "update": u, "env_steps": u * steps_per_update,
                                                 "config_hash": config_hash(ecfg, pcfg),
-                                                "wall_s": time.monotonic() - t0, "sweep_variant": k})
+                                                "wall_s": wall0 + time.monotonic() - t0, "sweep_variant": k})
 
     try:
         while update < target:
@@ -272,20 +333,21 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
             newly = [k for k, v in enumerate(variants) if v.diverged_at is None and not finite[k]]
             for k in newly:
                 variants[k].diverged_at = update
-            log = update % ppo_cfg.log_every == 0 or update == target or update == 1
+            timed_out = now >= deadline and update < target
+            log = update % ppo_cfg.log_every == 0 or update == target or update == 1 or timed_out
             if log:
                 for k, v in enumerate(variants):
                     if v.diverged_at is not None:
                         continue
-                    row = {"update": update, "env_steps": update * steps_per_update, "wall_s": round(now - t0, 3),
+                    row = {"update": update, "env_steps": update * steps_per_update, "wall_s": round(wall0 + now - t0, 3),
                            "env_steps_per_s": sps,  # all K variants together
                            **{n: float(x[k]) for n, x in m.items() if n != "finite"}}
                     v.history.append(row)
                     if logs:
                         logs[k].write(row)
-            if update % ppo_cfg.checkpoint_every == 0 or update == target:
+            if update % ppo_cfg.checkpoint_every == 0 or update == target or timed_out:
                 save(update)
-            if run_dir is not None and (newly or update == target):
+            if run_dir is not None and (newly or update == target or timed_out):
                 _write_manifest(run_dir, env_cfg, ppo_cfg, variants, update, target)
             if bar is not None:
                 bar.update(1)
@@ -295,20 +357,27 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
                                     refresh=False)
             if all(v.diverged_at is not None for v in variants):
                 break
+            if timed_out:
+                stopped = "time"
+                break
     finally:
         if bar is not None:
             bar.close()
         for lg in logs:
             lg.close()
     return SweepResult(run_dir, update, update * steps_per_update, time.monotonic() - t0, variants,
-                       ts if return_state else None)
+                       ts if return_state else None, stopped)
 
 
 def _write_manifest(run_dir: pathlib.Path, env_cfg, ppo_cfg, variants, update, target):
     base = env_cfg.rewards.as_dict()
+    old = {}  # a resumed sweep keeps what each variant changed against the original base config
+    if (run_dir / SWEEP_JSON).is_file():
+        old = {v["name"]: v.get("changed") for v in json.loads((run_dir / SWEEP_JSON).read_text())["variants"]}
     d = {"update": update, "num_updates": target, "config_hash": config_hash(env_cfg, ppo_cfg),
          "variants": [{"name": v.name, "dir": v.name, "seed": v.seed,
-                       "changed": {k: x for k, x in v.weights.items() if base.get(k) != x},
+                       "changed": old.get(v.name) or {k: x for k, x in v.weights.items() if base.get(k) != x},
+                       "weights": v.weights,
                        "diverged_at": v.diverged_at} for v in variants]}
     tmp = run_dir / (SWEEP_JSON + ".tmp")
     tmp.write_text(json.dumps(d, indent=2))

@@ -163,3 +163,57 @@ def test_toy_sweep_on_two_devices_equals_single_runs():
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["shards"] == [[2, TOY_CFG.num_envs // 2]] * 2  # variants x robots, robots split over devices
     assert max(res["diffs"]) < 1e-5, res["diffs"]
+
+
+def test_toy_sweep_stops_at_the_time_limit_and_resumes():
+    env = toy_env()
+    ws = [{"position": 1.0, "effort": -0.01}, {"position": 2.0, "effort": -0.05}]
+    out = tmpdir("toy_resume")
+    # a limit already passed: stop after the first update, every variant checkpointed
+    r1 = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=4, seeds=[0, 3], env=env, progress=False,
+                           run_dir=out, max_minutes=1e-9, return_state=True)
+    assert r1.stopped == "time" and r1.update == 1
+    assert json.loads((out / "sweep.json").read_text())["update"] == 1
+    for v in ("v0", "v1"):
+        assert sorted(p.name for p in (out / v / "checkpoints").iterdir()) == ["1"]
+    a = sweep.resume_args(out)
+    assert a["names"] == ["v0", "v1"] and a["seeds"] == [0, 3] and a["num_updates"] == 4
+    assert a["weight_list"] == ws and a["diverged"] == [None, None]
+    a.pop("num_updates")
+    # resuming to the saved update runs nothing and gives back exactly the saved train state
+    r0 = sweep.train_sweep(num_updates=1, run_dir=out, env=env, progress=False, resume=True, return_state=True, **a)
+    assert r0.update == 1 and _max_diff(r0.state.params, r1.state.params) == 0.0
+    assert _max_diff(r0.state.opt_state, r1.state.opt_state) == 0.0
+    # ... and on to the target, appending to each variant's metrics.csv
+    r2 = sweep.train_sweep(num_updates=4, run_dir=out, env=env, progress=False, resume=True, **a)
+    assert r2.stopped == "done" and r2.update == 4
+    for v in ("v0", "v1"):
+        rows = (out / v / "metrics.csv").read_text().splitlines()[1:]
+        assert [int(float(x.split(",")[0])) for x in rows] == [1, 2, 3, 4]
+        assert "4" in [p.name for p in (out / v / "checkpoints").iterdir()]
+    with pytest.raises(Exception, match="no checkpoint|not a sweep"):
+        sweep.resume_args(tmpdir("toy_resume_empty"))
+
+
+def test_sweep_cli_resume_errors(capsys):
+    from p2p_mjx import cli
+    d = str(tmpdir("cli_resume_bad"))
+    assert cli.main(["sweep", "--resume", "--run_dir", d, "--vary", "stop=1"]) == 2
+    assert "drop --gin/--gin_param/--vary/--drop/--seeds" in capsys.readouterr().err
+    assert cli.main(["sweep", "--resume", "--run_dir", d]) == 2
+    assert "not a sweep directory" in capsys.readouterr().err
+    assert cli.main(["sweep", "--resume", "--run_dir", d, "--max_minutes", "0"]) == 2
+    assert "--max_minutes: expected > 0" in capsys.readouterr().err
+
+
+def test_sweep_cli_drop_variants():
+    from p2p_mjx.sweep_cli import variants
+    base = EnvConfig()
+    names, ws, seeds = variants(base, [], "product", None, 7, drop="position_log, RewardWeights.stop")
+    assert names == ["base", "no_position_log", "no_stop"] and seeds == [7, 7, 7]
+    assert ws[0] == base.rewards and ws[1].position_log == 0.0 and ws[2].stop == 0.0
+    assert ws[1].stop == base.rewards.stop and ws[2].position_log == base.rewards.position_log
+    with pytest.raises(ConfigError, match="one or the other"):
+        variants(base, ["stop=1"], "product", None, 0, drop="stop")
+    with pytest.raises(ConfigError, match="not a RewardWeights field"):
+        variants(base, [], "product", None, 0, drop="stopp")
