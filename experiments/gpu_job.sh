@@ -15,6 +15,7 @@
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
+#   RUN_NAME=<name>    the run's folder runs/<name> (default stage1); packed runs (RESUME, .carry) hold <name>/
 #   RESUME=<run.tgz>   continue this packed run (e.g. experiments/checkpoints/*.tgz) with --resume
 #   INIT=<run.tgz>     a fresh run starts from this packed run's params + normalizer (--init_from)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
@@ -59,7 +60,7 @@ for n, r in sweep.evaluate_sweep('$AB', n_per_group=$ABL_EVAL).items(): print(n,
     cp $d/policy.npz $OUT/ablation/$v/; [ -d $d/eval_single ] && cp -r $d/eval_single $OUT/ablation/$v/ && cat $d/eval_single/table.md
   done
 fi
-RUN=runs/stage1; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
+RN=${RUN_NAME:-stage1}; RUN=runs/$RN; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the previous job's run
 elif ls .carry/run.tgz.* >/dev/null 2>&1; then mkdir -p runs; cat .carry/run.tgz.* | tar xz -C runs; ARGS=--resume
 elif [ -n "${RESUME:-}" ]; then mkdir -p runs; tar xzf "$RESUME" -C runs || exit 1; ARGS=--resume
@@ -67,16 +68,17 @@ elif [ -n "${INIT:-}" ]; then mkdir -p runs/init; tar xzf "$INIT" -C runs/init |
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
   stamp "train $ARGS"
   python3 -m p2p_mjx.cli train $ARGS ${NUM_UPDATES:+--num_updates $NUM_UPDATES} --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress 2>&1 | quiet | tail -5
-  python3 - <<'PY'
+  RUN=$RUN python3 - <<'PY'
 import csv
-rows = list(csv.DictReader(open("runs/stage1/metrics.csv")))
+import os
+rows = list(csv.DictReader(open(os.environ["RUN"] + "/metrics.csv")))
 keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "move_end/position", "move_end/heading", "fell", "lr"]
 for r in rows[:: max(len(rows) // 15, 1)] + rows[-1:]:
     print({k: f"{float(r[k]):.4g}" for k in keys if k in r and r[k]})
 PY
   cp $RUN/metrics.csv $OUT/metrics.csv
   last=$(ls $RUN/checkpoints | sort -n | tail -1)
-  (cd runs && tar cz stage1/config.json stage1/metrics.csv stage1/checkpoints/$last) | split -b 15M - $OUT/run.tgz.
+  (cd runs && tar cz $RN/config.json $RN/metrics.csv $RN/checkpoints/$last) | split -b 15M - $OUT/run.tgz.
   python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet
 fi
 if [ "${EVAL_N:-0}" != 0 ]; then
