@@ -83,8 +83,8 @@ def build(sheet):
   <!-- MJX-friendly: explicit Euler at 2 ms (5 steps per 100 Hz policy step), Newton with few
        iterations, no Euler damping (damping is 0; the PD lives in our code). Elliptic cones: a
        pyramidal cone's regularization grows with mu^2, so at the top of the randomized friction range
-       (mu = 3) a standing robot's feet sank 43 mm into the floor; elliptic holds them within ~1 mm
-       at any mu (tests/test_model.py::test_feet_do_not_sink). -->
+       (mu = 3) a standing robot's feet sank 6 cm into the floor; elliptic holds them within 2 mm
+       at any mu (`p2p-mjx bench contact`, tests/test_model.py::test_feet_do_not_sink). -->
   <option timestep="0.002" integrator="Euler" solver="Newton" iterations="2" ls_iterations="5" cone="elliptic">
     <flag eulerdamp="disable"/>
   </option>
