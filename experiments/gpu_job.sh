@@ -50,8 +50,7 @@ if [ "${ABLATION:-0}" = 1 ]; then
   python3 -m p2p_mjx.cli sweep $AARGS --run_dir $AB ${ABL_UPDATES:+--num_updates $ABL_UPDATES} --max_minutes ${ABL_MIN:-8} --no_progress 2>&1 | quiet | tail -8
   if [ "${ABL_EVAL:-0}" != 0 ]; then  # every variant in one process: one compile of the protocol's rollout
     stamp "eval single of every variant (n=$ABL_EVAL per group)"
-    python3 -c "from p2p_mjx import sweep; import sys
-for n, r in sweep.evaluate_sweep('$AB', n_per_group=$ABL_EVAL).items(): print(n, (sys.stdout.flush() or ''))" 2>&1 | quiet
+    python3 -c "from p2p_mjx import sweep; print(*sweep.evaluate_sweep('$AB', n_per_group=$ABL_EVAL), 'evaluated')" 2>&1 | quiet
   fi
   mkdir -p $OUT/ablation && cp $AB/sweep.json $OUT/ablation/
   for d in $AB/*/; do

@@ -70,7 +70,7 @@ def variants(env_cfg, vary_specs, mode: str, seeds_arg: str | None, default_seed
 def _report(r) -> None:
     for v in r.variants:
         last = v.history[-1] if v.history else {}
-        state = f"diverged at update {v.diverged_at}" if v.diverged_at else "finished"
+        state = f"diverged at update {v.diverged_at}" if v.diverged_at else "ok"
         print(f"  {v.run_dir}: {state}; reward/step {last.get('reward/total', float('nan')):.4g}")
     tail = "; stopped at the time limit, continue with --resume" if r.stopped == "time" else ""
     print(f"{r.run_dir}: {r.update} updates x {len(r.variants)} variants in {r.wall_s:.1f} s{tail}")
