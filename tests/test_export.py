@@ -117,21 +117,27 @@ def test_plot(exported):
     assert (run / "learning_curves.png").stat().st_size > 10_000
 
 
-def test_export_without_observation_normalization():
+def test_export_without_observation_normalization(exported):
     # fast_reflike.gin trains with PPOConfig.normalize_observations=False: the export then carries an
-    # identity normalizer and no clip, and numpy still equals Flax on raw observations
-    import dataclasses
-    env_cfg, ppo_cfg = smoke_cfgs()
-    ppo_cfg = dataclasses.replace(ppo_cfg, normalize_observations=False)
-    run = tmpdir("export_nonorm")
-    r = train(run, env_cfg, ppo_cfg, num_updates=1, env=smoke_env(), progress=False, tensorboard=False,
-              return_state=True)
-    out = run / "policy.npz"
-    assert cli.main(["export", str(run), "--out", str(out)]) == 0
+    # identity normalizer and no clip, and numpy still equals Flax on raw observations. The fixture's
+    # run, its config switched (export reads params by key path; the normalizer is then ignored).
+    import json
+    import shutil
+    run, _, ts = exported
+    other = tmpdir("export_nonorm")
+    shutil.rmtree(other, ignore_errors=True)
+    shutil.copytree(run, other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["ppo"]["normalize_observations"] = False
+    (other / "config.json").write_text(json.dumps(cfg))
+    out = other / "policy_nonorm.npz"
+    assert cli.main(["export", str(other), "--out", str(out)]) == 0
     pol = NumpyPolicy.load(out)
+    np.testing.assert_array_equal(pol.obs_mean, 0.0)
     np.testing.assert_array_equal(pol.obs_std, 1.0)
-    _, _, d = load_config(run)
+    _, ppo_cfg, d = load_config(other)
+    assert not ppo_cfg.normalize_observations
     act = ppo.make_deterministic_policy((d["observation_size"], d["action_size"]), ppo_cfg)
     obs = (np.random.default_rng(1).normal(size=(16, 945)) * 3).astype(np.float32)  # beyond any clip of 5
-    ref = np.asarray(act(r.state.params.policy, r.state.normalizer, obs))
+    ref = np.asarray(act(ts.params.policy, ts.normalizer, obs))
     np.testing.assert_allclose(pol(obs), ref, atol=1e-5, rtol=0)

@@ -182,25 +182,23 @@ def test_pyramidal_cones_sink_at_high_friction(model, spec):
     assert stand_penetration_mm(3.0, "pyramidal")["steady_mm"] > 20.0
 
 
-def test_feet_do_not_sink_in_mjx_env():
-    # The training env at mu = 3, zero actions (data-sheet PD at the default pose, so the robot rocks
-    # on its sole edges): the ankles (nominally 0.07 m above the sole) stay within 2.5 cm of that at
-    # the deepest and 1 cm on average after touch-down. Pyramidal cones gave 0.005-0.05 m here.
-    import dataclasses
-
-    from p2p_mjx.config import EnvConfig, RandomizationConfig
-    from p2p_mjx.env import P2PEnv
-    rnd = RandomizationConfig(ground_friction=(3.0, 3.0), pd_delay_max=0, foot_force=0.0)
-    env = P2PEnv(dataclasses.replace(EnvConfig(), randomization=rnd))
-    w = env.default_weights()
-    feet = jnp.asarray(env.spec.foot_body_ids)
-
-    @jax.jit
-    def run(key):
-        def body(s, _):
-            s = env.step(s, jnp.zeros(12), w)
-            return s, s.data.xpos[feet, 2]
-        return jax.lax.scan(body, env.reset(key), None, length=60)[1]
-
-    z = np.asarray(run(jax.random.PRNGKey(0)))[20:]  # after the 4 cm drop of the reset has landed
+def test_feet_do_not_sink_in_mjx_env(env_default):
+    # The training env (the session's compiled stage-1 env, 8 robots) with every robot's ground
+    # friction set to 3, the top of the randomized range, and no PD delay; zero actions (data-sheet
+    # PD at the default pose, so the robots rock on their sole edges). The ankles (nominally 0.07 m
+    # above the sole) stay within 2.5 cm of that at the deepest and 1 cm on average after the reset's
+    # 4 cm drop has landed. Pyramidal cones gave 0.005-0.05 m here.
+    c = env_default
+    s = c.reset(c.keys(3))
+    ids = jnp.asarray(list(c.env.spec.foot_geom_ids) + [c.env.spec.floor_geom_id])
+    par = s.params.replace(ground_friction=jnp.full_like(s.params.ground_friction, 3.0),
+                           geom_friction=s.params.geom_friction.at[:, ids, 0].set(3.0),
+                           pd_delay=jnp.zeros_like(s.params.pd_delay))
+    s = s.replace(params=par)
+    feet = np.asarray(c.env.spec.foot_body_ids)
+    z = []
+    for _ in range(60):
+        s = c.step(s, c.zeros(), c.weights)
+        z.append(np.asarray(s.data.xpos[:, feet, 2]))
+    z = np.stack(z)[20:]
     assert z.min() > 0.045 and z.mean() > 0.06, (z.min(), z.mean())
