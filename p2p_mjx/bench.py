@@ -35,6 +35,7 @@ def bench_env(sizes, steps: int, env_cfg=None, env=None):
 
     from p2p_mjx.config import EnvConfig
     from p2p_mjx.env import P2PEnv
+    from p2p_mjx.robot import cone_name
 
     if env is None:  # `env`: one with P2PEnv's contract (tests)
         env = P2PEnv(env_cfg or EnvConfig())
@@ -64,7 +65,7 @@ def bench_env(sizes, steps: int, env_cfg=None, env=None):
         yield {"num_envs": n, "policy_steps_per_s": round(sps), "physics_steps_per_s": round(sps * env.cfg.substeps),
                "compile_s": round(compile_s, 1), "device": str(jax.devices()[0].device_kind),
                "iterations": int(env.mj_model.opt.iterations), "ls_iterations": int(env.mj_model.opt.ls_iterations),
-               "cone": "elliptic" if env.mj_model.opt.cone == 1 else "pyramidal",
+               "cone": cone_name(env.mj_model),
                "fell_fraction": round(float(jnp.mean(s.info["fell"])), 3)}
 
 
@@ -76,21 +77,20 @@ def stand_penetration_mm(mu: float, cone: str | None = None, seconds: float = 3.
     import mujoco
     import numpy as np
 
-    from p2p_mjx.robot import load_model, robot_spec
+    from p2p_mjx.robot import CONES, cone_name, hold_pd, load_model, robot_spec
     spec, m = robot_spec(), load_model()
     if cone is not None:
-        m.opt.cone = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}[cone]
+        m.opt.cone = CONES[cone]
     m.geom_friction[list(spec.foot_geom_ids) + [spec.floor_geom_id], 0] = mu
     d = mujoco.MjData(m)
     d.qpos[:] = spec.default_qpos_full()
     depth, n = [], int(round(seconds / m.opt.timestep))
     for _ in range(n):
-        d.ctrl[:] = np.clip(kp_scale * spec.kp * (spec.default_qpos - d.qpos[7:]) - spec.kd * d.qvel[6:],
-                            -spec.effort_limit, spec.effort_limit)
+        d.ctrl[:] = hold_pd(spec, d.qpos[7:], d.qvel[6:], kp_scale)
         mujoco.mj_step(m, d)
         depth.append(max([-d.contact[i].dist for i in range(d.ncon)] + [0.0]))
     skip = int(round(1.0 / m.opt.timestep))
-    return {"cone": "elliptic" if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else "pyramidal", "mu": mu,
+    return {"cone": cone_name(m), "mu": mu,
             "max_mm": round(1000 * max(depth), 2), "steady_mm": round(1000 * float(np.mean(depth[skip:])), 2),
             "base_z_end": round(float(d.qpos[2]), 4)}
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
@@ -23,7 +22,7 @@ from p2p_mjx.commands import CommandState, Targets
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.geometry import quat_to_mat, rpy_of_mat, wrap_angle
 from p2p_mjx.randomization import RobotParams
-from p2p_mjx.robot import ANKLE_HEIGHT_ABOVE_SOLE, FEET_DEFAULT_POS_IN_BASE, load_model, robot_spec
+from p2p_mjx.robot import ANKLE_HEIGHT_ABOVE_SOLE, CONES, FEET_DEFAULT_POS_IN_BASE, load_model, robot_spec
 
 
 @struct.dataclass
@@ -84,8 +83,7 @@ class P2PEnv:
         if cfg.ls_iterations:
             self.mj_model.opt.ls_iterations = cfg.ls_iterations
         if cfg.cone:
-            self.mj_model.opt.cone = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
-                                      "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}[cfg.cone]
+            self.mj_model.opt.cone = CONES[cfg.cone]
         # MJX's default device is jax.devices()[0]: another process's device in a multi-process run
         self.mx = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
         self.script_len = script_len

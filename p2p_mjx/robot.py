@@ -120,3 +120,17 @@ def robot_spec(scene: str = "scene_flat.xml") -> RobotSpec:
         imu_site_id=m.site("imu").id,
         total_mass=float(m.body_mass.sum()),
     )
+
+
+# friction-cone names of EnvConfig.cone / `bench contact` <-> MuJoCo's enum
+CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+
+
+def cone_name(m) -> str:
+    return "elliptic" if int(m.opt.cone) == int(mujoco.mjtCone.mjCONE_ELLIPTIC) else "pyramidal"
+
+
+def hold_pd(spec: RobotSpec, q, dq, kp_scale: float = 3.0) -> np.ndarray:
+    """Joint torques holding the default pose: the data sheet's PD with kp x kp_scale (x 3 is the
+    smallest integer scale that can hold the robot up; see tests/test_model.py), clipped to effort."""
+    return np.clip(kp_scale * spec.kp * (spec.default_qpos - q) - spec.kd * dq, -spec.effort_limit, spec.effort_limit)

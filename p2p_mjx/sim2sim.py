@@ -51,7 +51,7 @@ from p2p_mjx.deploy import (DEFAULT_POLICY, TICK_DT, P2PController, Sensors, Sta
                             policy_env_config)
 from p2p_mjx.errors import UserError
 from p2p_mjx.geometry import rot_z
-from p2p_mjx.robot import load_model, robot_spec
+from p2p_mjx.robot import hold_pd, load_model, robot_spec
 
 TRAINED_DURATIONS = (0.9, 1.8, 2.7, 3.6)
 _MOVE_KEYS = {"dx", "dy", "dyaw", "duration", "name"}
@@ -546,10 +546,9 @@ def bench_sim_step(n_ticks: int = 2000, cfg: EnvConfig = EnvConfig()) -> float:
     m = make_model(cfg)
     d = initial_data(m, cfg)
     spec = robot_spec()
-    kp, kd, q0, lim = 3.0 * spec.kp, spec.kd, spec.default_qpos, spec.effort_limit
     t0 = time.perf_counter()
     for _ in range(n_ticks):
-        d.ctrl[:] = np.clip(kp * (q0 - d.qpos[7:]) - kd * d.qvel[6:], -lim, lim)
+        d.ctrl[:] = hold_pd(spec, d.qpos[7:], d.qvel[6:])
         mujoco.mj_step(m, d)
     return (time.perf_counter() - t0) / n_ticks * 1e6
 
