@@ -69,16 +69,17 @@ def is_standing(xi, cfg: CommandConfig, xp=jnp):
     return command_math.is_standing(xi, cfg, xp)
 
 
-def sample_command(key, cfg: CommandConfig):
+def sample_command(key, cfg: CommandConfig, standing_prob: float | None = None):
     """One (xi, T): velocities uniform in their ranges, T uniform then rounded to a multiple of T_g,
-    displacement = velocity * T; zeroed (a standing period) with probability standing_prob."""
+    displacement = velocity * T; zeroed (a standing period) with probability standing_prob (default:
+    cfg's)."""
     kv, kt, ks = jax.random.split(key, 3)
     lo = jnp.array([cfg.vx_range[0], cfg.vy_range[0], cfg.wz_range[0]])
     hi = jnp.array([cfg.vx_range[1], cfg.vy_range[1], cfg.wz_range[1]])
     vel = jax.random.uniform(kv, (3,), minval=lo, maxval=hi)
     t = jax.random.uniform(kt, (), minval=cfg.duration_range[0], maxval=cfg.duration_range[1])
     T = jnp.maximum(jnp.round(t / cfg.gait_period), 1.0) * cfg.gait_period
-    stand = jax.random.uniform(ks) < cfg.standing_prob
+    stand = jax.random.uniform(ks) < (cfg.standing_prob if standing_prob is None else standing_prob)
     return jnp.where(stand, 0.0, vel * T), T
 
 
@@ -112,14 +113,18 @@ def advance(cmd: CommandState, key, xy, yaw, cfg: CommandConfig, dt: float) -> t
 
 
 def initial_command(key, xy, yaw, cfg: CommandConfig, script_len: int = 1) -> CommandState:
-    """A reset starts a new period exactly as a period end does, from a standing current period."""
+    """A reset starts a new period exactly as a period end does, from a standing current period (or, with
+    cfg.reset_moving, a sampled moving one)."""
     k1, k2 = jax.random.split(key)
     xi1, T1 = sample_command(k1, cfg)
-    _, T0 = sample_command(k2, cfg)
+    xi0, T0 = sample_command(k2, cfg, standing_prob=0.0)
+    if not cfg.reset_moving:
+        xi0 = jnp.zeros(3)
     z2 = jnp.zeros(2)
     return CommandState(
-        xi0=jnp.zeros(3), xi1=xi1, T0=T0, T1=T1, k_timer=jnp.int32(0), k_move=jnp.int32(0),
-        start_xy=xy, start_yaw=yaw, first_leg=jnp.bool_(False), v_f=z2, w_f=jnp.float32(0.0),
+        xi0=xi0, xi1=xi1, T0=T0, T1=T1, k_timer=jnp.int32(0), k_move=jnp.int32(0),
+        start_xy=xy, start_yaw=yaw, first_leg=xi0[1] <= cfg.first_leg_threshold if cfg.reset_moving
+        else jnp.bool_(False), v_f=z2, w_f=jnp.float32(0.0),
         vdes_hist=jnp.zeros((3, 2)), vmeas_hist=jnp.zeros((3, 2)),
         script_xi=jnp.zeros((script_len, 3)), script_T=jnp.full((script_len,), cfg.gait_period),
         script_idx=jnp.int32(0), scripted=jnp.bool_(False))

@@ -80,6 +80,10 @@ class CommandConfig(_Validated):
     yaw_correction_gain: float = 1.0
     yaw_rate_clip: float = 2.0
     target_lowpass: float = 0.55  # v_f <- a v_f + (1 - a) v_des
+    # False: a reset starts with a standing period (REFERENCE.md §8). True: with a sampled moving command,
+    # as the public reference code does; while early episodes are shorter than a standing period (~2 s)
+    # the standing start means a learner sees almost no move commands.
+    reset_moving: bool = False
 
     def validate(self):
         for n in ("vx_range", "vy_range", "wz_range", "duration_range"):

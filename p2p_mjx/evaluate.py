@@ -110,7 +110,7 @@ class Rollout:
         def init_one(key, xis, Ts, mu, payload, gain, stand_s):
             s = env.reset(key)
             cmd = s.cmd.replace(xi0=jnp.zeros(3), T0=stand_s, k_timer=jnp.int32(0),
-                                k_move=jnp.int32(0))
+                                k_move=jnp.int32(0), first_leg=jnp.bool_(False))  # also under reset_moving
             s = env.set_script(s.replace(cmd=cmd), xis, Ts)
             p = s.params
             gf = p.geom_friction.at[feet, 0].set(mu).at[floor, 0].set(mu)

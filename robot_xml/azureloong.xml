@@ -81,7 +81,7 @@
       </body>
       <body name="Link_hip_r_roll" pos="-0.084 -0.12 -0.167">
         <inertial pos="0.075725 -0.0010616 0.016591" quat="0.611438 0.357571 0.363289 0.605233" mass="2.4334" diaginertia="0.00450678 0.00399625 0.00360607"/>
-        <joint name="J_hip_r_roll" axis="1 0 0" range="-0.17453 0.43633"/>
+        <joint name="J_hip_r_roll" axis="1 0 0" range="-0.43633 0.17453"/>
         <geom class="visual" type="capsule" size="0.03" fromto="0 0 0 0.08225 0 -0.01"/>
         <body name="Link_hip_r_yaw" pos="0.08225 0 -0.01">
           <inertial pos="-3.0911e-08 -0.0071356 -0.10063" quat="0.706536 -0.0284037 0.0284037 0.706536" mass="3.4303" diaginertia="0.0080901 0.0077365 0.0066316"/>

@@ -12,6 +12,10 @@ import sys
 HERE = pathlib.Path(__file__).resolve().parent
 ARMATURE = 0.01  # rotor inertia stand-in; keeps the 2 ms explicit step stable for the 0.1 kg ankle link
 FRICTIONLOSS = 0.02  # nominal joint friction of REFERENCE.md §5 (randomized x[0.1, 2.0] per robot)
+# The one range we do not take from the sheet: it gives J_hip_r_roll the left hip's range with the same
+# +x axis, so the right leg could abduct only 10 deg but adduct 25 deg across the midline. The public
+# reference URDF (BoxingWing/Bipedal-p2p-walk, AzureLoong.urdf) mirrors it, as the robot's symmetry requires.
+RANGE_OVERRIDES = {"J_hip_r_roll": (-0.43633, 0.17453)}
 
 
 def _v(x):
@@ -52,7 +56,8 @@ def build(sheet):
             lines.append(f'{pad}  <freejoint name="{j["name"]}"/>')
             lines.append(f'{pad}  <site name="imu" pos="0 0 0" size="0.01"/>')
         elif j:
-            lines.append(f'{pad}  <joint name="{j["name"]}" axis="{_v(j["axis"])}" range="{_v(j["range"])}"/>')
+            rng = RANGE_OVERRIDES.get(j["name"], j["range"])
+            lines.append(f'{pad}  <joint name="{j["name"]}" axis="{_v(j["axis"])}" range="{_v(rng)}"/>')
         for g in _visual(b, kids.get(b["name"], [])):
             lines.append(f"{pad}  {g}")
         fb = b.get("foot_collision_box")

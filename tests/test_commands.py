@@ -20,6 +20,21 @@ def _cmd(xi0=(0.0, 0.0, 0.0), xi1=(0.5, 0.2, 0.3), T0=1.8, T1=2.7):
                      T0=jnp.float32(T0), T1=jnp.float32(T1))
 
 
+@pytest.mark.parametrize("reset_moving", [False, True])
+def test_reset_period_standing_or_moving(reset_moving):
+    import dataclasses
+    cfg = dataclasses.replace(CFG, reset_moving=reset_moving)
+    for seed in range(20):
+        c = commands.initial_command(jax.random.PRNGKey(seed), jnp.zeros(2), jnp.float32(0.0), cfg)
+        assert bool(commands.is_standing(c.xi0, cfg)) != reset_moving  # a moving start never stands
+        n = float(c.T0) / CFG.gait_period
+        assert n == pytest.approx(round(n)) and round(n) >= 1
+        if reset_moving:  # displacement = velocity x T within the sampler's ranges
+            v = np.asarray(c.xi0) / float(c.T0)
+            assert CFG.vx_range[0] <= v[0] <= CFG.vx_range[1] and CFG.wz_range[0] <= v[2] <= CFG.wz_range[1]
+            assert bool(c.first_leg) == (float(c.xi0[1]) <= CFG.first_leg_threshold)
+
+
 advance = jax.jit(lambda c, k, xy, yaw: commands.advance(c, k, xy, yaw, CFG, DT))
 clocks = jax.jit(lambda c: commands.clocks(c, CFG, DT))
 

@@ -98,6 +98,13 @@ def test_robot_spec_consistent_with_model(model, spec):
     np.testing.assert_array_equal(spec.indices("ankle_pitch"), [4, 10])
     np.testing.assert_array_equal(spec.indices("hip_yaw"), [1, 7])
     assert model.body(spec.base_body_id).name == "base_link"
+    # the legs are mirror images: roll joints about +x have mirrored ranges (the sheet's right hip roll
+    # does not, see robot_xml/generate.py), pitch and yaw ranges are equal
+    for k in ("hip_roll", "ankle_roll"):
+        (l_lo, l_hi), (r_lo, r_hi) = (model.jnt_range[model.joint(f"J_{k.replace('_', s + '_', 1)}").id]
+                                      for s in ("_l", "_r"))
+        assert (r_lo, r_hi) == pytest.approx((-l_hi, -l_lo))
+    np.testing.assert_allclose(model.jnt_range[model.joint("J_hip_r_roll").id], [-0.43633, 0.17453])
     assert [model.body(b).name for b in spec.foot_body_ids] == ["Link_ankle_l_roll", "Link_ankle_r_roll"]
     assert [model.body(b).name for b in spec.hip_yaw_body_ids] == ["Link_hip_l_yaw", "Link_hip_r_yaw"]
     assert [model.geom_bodyid[g] for g in spec.foot_geom_ids] == spec.foot_body_ids.tolist()
