@@ -2,6 +2,8 @@
 frozen clocks while standing, processed targets by hand, and scripted commands through the env."""
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,7 +24,6 @@ def _cmd(xi0=(0.0, 0.0, 0.0), xi1=(0.5, 0.2, 0.3), T0=1.8, T1=2.7):
 
 @pytest.mark.parametrize("reset_moving", [False, True])
 def test_reset_period_standing_or_moving(reset_moving):
-    import dataclasses
     cfg = dataclasses.replace(CFG, reset_moving=reset_moving)
     for seed in range(20):
         c = commands.initial_command(jax.random.PRNGKey(seed), jnp.zeros(2), jnp.float32(0.0), cfg)

@@ -104,6 +104,9 @@ def test_robot_spec_consistent_with_model(model, spec):
         (l_lo, l_hi), (r_lo, r_hi) = (model.jnt_range[model.joint(f"J_{k.replace('_', s + '_', 1)}").id]
                                       for s in ("_l", "_r"))
         assert (r_lo, r_hi) == pytest.approx((-l_hi, -l_lo))
+    for k in ("hip_yaw", "hip_pitch", "knee_pitch", "ankle_pitch"):
+        np.testing.assert_array_equal(model.jnt_range[model.joint(f"J_{k.replace('_', '_l_', 1)}").id],
+                                      model.jnt_range[model.joint(f"J_{k.replace('_', '_r_', 1)}").id])
     np.testing.assert_allclose(model.jnt_range[model.joint("J_hip_r_roll").id], [-0.43633, 0.17453])
     assert [model.body(b).name for b in spec.foot_body_ids] == ["Link_ankle_l_roll", "Link_ankle_r_roll"]
     assert [model.body(b).name for b in spec.hip_yaw_body_ids] == ["Link_hip_l_yaw", "Link_hip_r_yaw"]
