@@ -222,8 +222,7 @@ def _restore_stacked(ts, variants, mesh):
     if len(set(alive)) > 1:
         raise UserError(f"sweep variants were saved at different updates {sorted(set(alive))}; "
                         "continue them one by one with `p2p-mjx train --resume --run_dir DIR/<name>`")
-    ts = stack(rows)
-    ts = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), ts)
+    ts = jax.tree.map(jnp.asarray, stack(rows))
     start = alive[0] if alive else max(updates)
     return jax.device_put(ts, _stacked_shardings(mesh, ts)), start, max(walls)
 

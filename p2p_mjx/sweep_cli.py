@@ -87,8 +87,8 @@ def run(args) -> int:
             raise UserError("--resume continues the sweep's saved variants; drop --gin/--gin_param/--vary/--drop/--seeds")
         from p2p_mjx.sweep import resume_args, train_sweep
         a = resume_args(args.run_dir)
-        target = args.num_updates if args.num_updates is not None else a.pop("num_updates")
-        a.pop("num_updates", None)
+        saved = a.pop("num_updates")
+        target = args.num_updates if args.num_updates is not None else saved
         print(f"sweep: resuming {len(a['names'])} variants in one program: {', '.join(a['names'])}")
         r = train_sweep(num_updates=target, run_dir=args.run_dir, progress=not args.no_progress, resume=True,
                         max_minutes=args.max_minutes, **a)

@@ -3,7 +3,8 @@
 Usage: python robot_xml/generate.py PATH/TO/azureloong.json  (writes robot_xml/azureloong.xml)
 
 The sheet is the source of kinematics, inertias, axes, ranges and foot boxes; everything else here
-(solver options, armature, visual primitives) is a modelling choice documented in docs/METHOD.md ("Model"), as is the one range override below.
+(solver options, armature, visual primitives) is a modelling choice documented in docs/METHOD.md
+("Model"), as is the one range override below.
 """
 import json
 import pathlib
