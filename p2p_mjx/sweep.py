@@ -99,8 +99,13 @@ def as_weights(w) -> dict:
 
 
 def stack(trees: Sequence):
-    """K pytrees of the same structure -> one pytree with a leading K axis."""
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+    """K pytrees of the same structure -> one pytree with a leading K axis, strong dtypes (a weak-typed
+    leaf, e.g. from a python float, would give the jitted step another signature and a recompile)."""
+    def one(*xs):
+        x = jnp.stack([jnp.asarray(x) for x in xs])
+        return jnp.asarray(x, dtype=x.dtype)
+
+    return jax.tree.map(one, *trees)
 
 
 def unstack(tree, k: int):
@@ -128,7 +133,6 @@ def init_stacked(env, cfg: PPOConfig, mesh, seeds: Sequence[int]):
     from p2p_mjx import ppo
     states = [ppo.init_train_state(env, cfg, mesh, key=jax.random.PRNGKey(int(s))) for s in seeds]
     ts = stack([jax.device_get(s) for s in states])
-    ts = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), ts)
     return jax.device_put(ts, _stacked_shardings(mesh, ts))
 
 
@@ -222,7 +226,7 @@ def _restore_stacked(ts, variants, mesh):
     if len(set(alive)) > 1:
         raise UserError(f"sweep variants were saved at different updates {sorted(set(alive))}; "
                         "continue them one by one with `p2p-mjx train --resume --run_dir DIR/<name>`")
-    ts = jax.tree.map(jnp.asarray, stack(rows))
+    ts = stack(rows)
     start = alive[0] if alive else max(updates)
     return jax.device_put(ts, _stacked_shardings(mesh, ts)), start, max(walls)
 
