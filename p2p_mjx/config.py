@@ -185,6 +185,11 @@ class EnvConfig(_Validated):
     action_clip: float = 18.0
     action_scale: float = 0.25
     pd_target_lowpass: float = 0.9  # q_used <- a q_used + (1 - a) q_cmd, every physics step
+    # Optional gait prior, not in REFERENCE.md (0 = off, the method as published): each scheduled swing
+    # leg's target gets sin(pi h) x (hip pitch +amp, knee -2 amp, ankle pitch +amp) rad on top of the
+    # policy's, so stepping is the starting behaviour rather than something to discover
+    # (gait.swing_prior; the deploy controller adds the same from the policy's exported config).
+    gait_prior_amp: float = 0.0
     reset_height_offset: float = 0.04
     contact_force_threshold: float = 5.0
     # Termination: a non-foot body touching the ground is detected geometrically (no such body has a
@@ -206,6 +211,8 @@ class EnvConfig(_Validated):
     def validate(self):
         if self.cone not in ("", "pyramidal", "elliptic"):
             raise ConfigError(f"EnvConfig.cone: expected '', 'pyramidal' or 'elliptic', got {self.cone!r}")
+        if not 0.0 <= self.gait_prior_amp <= 0.5:
+            raise ConfigError(f"EnvConfig.gait_prior_amp: expected 0..0.5 rad, got {self.gait_prior_amp}")
 
     @property
     def dt(self) -> float:
@@ -288,8 +295,16 @@ def from_dict(cls, d: dict):
 
 
 def load_gin(files=(), params=()) -> tuple[EnvConfig, PPOConfig]:
-    """Parse gin files and `K=V` bindings, then build the configs; errors name the file and field."""
+    """Parse gin files and `K=V` bindings, then build the configs; errors name the file and field.
+    The bindings are cleared again afterwards, so a later plain `EnvConfig()` means the defaults."""
     gin.clear_config()
+    try:
+        return _build_from_gin(files, params)
+    finally:
+        gin.clear_config()
+
+
+def _build_from_gin(files, params) -> tuple[EnvConfig, PPOConfig]:
     for f in files:
         p = pathlib.Path(f)
         if not p.is_file():

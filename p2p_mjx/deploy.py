@@ -29,7 +29,9 @@ Target low-pass: training filters q_used <- 0.9 q_used + 0.1 q_cmd once per 2 ms
 a tick of dt_tick the controller uses the coefficient with the same time constant,
 a_tick = 0.9 ** (dt_tick / 0.002) = 0.9 ** 0.5 = 0.9487 at 1 kHz. PD: tau = clip(kp (q_used - q)
 - kd dq, +-effort), with RobotSpec's gains and limits (REFERENCE.md §5). No action noise and no PD
-delay are added here (those are training-time disturbances).
+delay are added here (those are training-time disturbances). With a gait prior
+(EnvConfig.gait_prior_amp > 0) q_cmd also gets gait.swing_prior of the step's clocks, as in
+P2PEnv.joint_command.
 """
 from __future__ import annotations
 
@@ -114,11 +116,13 @@ class P2PController:
 
     policy: callable obs (945,) float32 -> action (12,) (e.g. p2p_mjx.policy_np.NumpyPolicy).
     model_xml: robot MJCF used for forward kinematics (default: the training robot's scene).
+    cfg: the EnvConfig the policy was trained with (default: the one its export carries, else the
+    defaults); the timing, scales, target low-pass and gait prior come from it.
     """
 
-    def __init__(self, policy, model_xml=None, cfg: EnvConfig = EnvConfig(), tick_dt: float = TICK_DT):
+    def __init__(self, policy, model_xml=None, cfg: EnvConfig | None = None, tick_dt: float = TICK_DT):
         self.policy = policy
-        self.cfg = cfg
+        self.cfg = cfg = policy_env_config(policy) if cfg is None else cfg
         self.spec = spec = robot_spec()
         self.dt = cfg.dt  # policy step, 0.01 s
         self.tick_dt = float(tick_dt)
@@ -131,6 +135,9 @@ class P2PController:
         self._neg_effort = -self.effort
         self._one_minus_lowpass = 1.0 - self.lowpass
         self._ng = command_math.gait_steps(cfg.commands, self.dt)
+        self._prior = (gait.swing_prior_matrix(spec.indices("hip_pitch"), spec.indices("knee_pitch"),
+                                               spec.indices("ankle_pitch"), spec.num_joints, cfg.gait_prior_amp)
+                       .astype(np.float64) if cfg.gait_prior_amp > 0 else None)
         self._init_fk(model_xml)
         self._slices = obs_lib.layout_slices(obs_lib.ACTOR_LAYOUT)
         self._scales = np.concatenate([np.full(n, sc, np.float32) for _, n, sc in obs_lib.ACTOR_LAYOUT])
@@ -287,6 +294,8 @@ class P2PController:
         a = np.clip(a, -self.cfg.action_clip, self.cfg.action_clip)
         self.last_action = a
         self.q_cmd = self.q_default + self.cfg.action_scale * a.astype(np.float64)
+        if self._prior is not None:  # the env's joint_command: the gait prior of this step's clocks
+            self.q_cmd += gait.swing_prior(self.clocks()[1], self.scheduled_stance(), self._prior, np)
         self.policy_steps += 1
         return a
 
@@ -333,6 +342,12 @@ def _check_policy(policy, spec, cfg: EnvConfig = EnvConfig()):
     checks = (("obs_frames", obs_lib.ACTOR_FRAMES), ("action_scale", cfg.action_scale),
               ("action_clip", cfg.action_clip), ("policy_dt", cfg.dt),
               ("command_obs_scale", cfg.commands.obs_scale), ("default_qpos", spec.default_qpos))
+    trained = getattr(policy, "config", None)
+    if isinstance(trained, dict) and isinstance(trained.get("env"), dict):
+        amp = float(trained["env"].get("gait_prior_amp", 0.0))
+        if amp != cfg.gait_prior_amp:
+            raise UserError(f"policy: trained with gait_prior_amp {amp}, the given EnvConfig has "
+                            f"{cfg.gait_prior_amp} (build it with cfg=policy_env_config(policy))")
     for attr, want in checks:
         got = getattr(policy, attr, None)
         if got is not None and (np.shape(got) != np.shape(want) or not np.allclose(got, want, rtol=1e-6, atol=1e-9)):

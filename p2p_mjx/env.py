@@ -1,7 +1,7 @@
 """The point-to-point MJX environment: one State pytree, pure `reset` and `step`, jit + vmap.
 
 One policy step (`P2PEnv.step`), top to bottom:
-  1. action -> clip, multiplicative noise -> q_cmd = q_default + 0.25 a_n                 (§5)
+  1. action -> clip, multiplicative noise -> q_cmd = q_default + 0.25 a_n (+ gait prior) (§5)
   2. 5 physics steps: low-pass q_used, delayed PD with torque limits, foot forces, mjx.step (§5)
   3. kinematics of the new physical state (base, feet, virtual legs, contacts)       (`_measure`)
   4. rewards against the targets of the step the action answered                       (§7)
@@ -95,6 +95,8 @@ class P2PEnv:
         self.effort_weight = jnp.asarray(inv / inv.sum())
         self.noise_std = jnp.asarray(obs_lib.actor_noise_std(cfg.noise, s.obs_noise_joint_factor))
         self._foot_contacts = self._contacts_by_foot()
+        self.prior_matrix = jnp.asarray(gait.swing_prior_matrix(
+            s.indices("hip_pitch"), s.indices("knee_pitch"), s.indices("ankle_pitch"), s.num_joints, cfg.gait_prior_amp))
         self.action_size = s.num_joints
         self.observation_size = {"state": obs_lib.ACTOR_DIM * obs_lib.ACTOR_FRAMES,
                                  "privileged_state": obs_lib.CRITIC_DIM * obs_lib.CRITIC_FRAMES}
@@ -168,7 +170,7 @@ class P2PEnv:
         key, k_act, k_frc, k_push, k_cmd, k_obs = jax.random.split(state.key, 6)
         a = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
         a_n = a * (1.0 + jax.random.uniform(k_act, a.shape) * cfg.noise.action_noise) if cfg.noise.enabled else a
-        q_cmd = self.q_default + cfg.action_scale * a_n
+        q_cmd = self.joint_command(a_n, state.cmd, state.targets.standing)
         data = self._push(state, k_push)
         data, ctrl, force_hist = self._physics(data, state.ctrl, state.params, q_cmd, k_frc, state.gait.force_hist)
         # mjx.step leaves xpos/xmat/xanchor/cdof at the qpos *before* its integration: recompute them
@@ -234,6 +236,17 @@ class P2PEnv:
                                   "fell": fell.astype(jnp.float32)})
         new = self._update_targets(new, meas)
         return self._observe(new, meas, k_obs), ctx
+
+    def joint_command(self, a_n, cmd: commands.CommandState, standing) -> jax.Array:
+        """PD target q_cmd of §5 for the (noisy) action, plus the gait prior of the step's clocks when
+        EnvConfig.gait_prior_amp > 0 (the deploy controller computes the same, tests/test_deploy.py)."""
+        cfg = self.cfg
+        q_cmd = self.q_default + cfg.action_scale * a_n
+        if cfg.gait_prior_amp > 0:  # static: no cost when off
+            _, phi_g, _ = commands.clocks(cmd, cfg.commands, self.dt)
+            sched = gait.stance_schedule(phi_g, cmd.first_leg, standing, cfg.commands.double_support_band, jnp)
+            q_cmd = q_cmd + gait.swing_prior(phi_g, sched, self.prior_matrix, jnp)
+        return q_cmd
 
     # ------------------------------------------------------------------------------- physics
     def _push(self, state: State, key):

@@ -149,6 +149,9 @@ def run(args):
         from p2p_mjx.config import load_gin
         env_cfg, _ = load_gin(args.gin, args.gin_param)
         env_source = f"gin {args.gin} {args.gin_param}"
+        from p2p_mjx.deploy import _check_policy
+        from p2p_mjx.robot import robot_spec
+        _check_policy(pol, robot_spec(), env_cfg)  # the action pipeline (scales, timing, gait prior) must match
     else:
         env_cfg = policy_env_config(pol)
         env_source = "the policy's own (config_json['env'])" if isinstance(getattr(pol, "config", None), dict) and \

@@ -51,3 +51,23 @@ def foot_height_targets(phi_g, sched_stance, standing, ankle_height=0.07, z_max=
     z = ankle_height + swing * swing_height_ref(h, z_max, xp)[..., None]
     dz = swing * swing_height_rate_ref(h, gait_period, z_max, xp)[..., None]
     return z, dz
+
+
+def swing_prior_matrix(hip_pitch_idx, knee_idx, ankle_pitch_idx, n_joints: int, amp: float) -> np.ndarray:
+    """(2, n_joints) joint offsets of each leg (left, right) at the peak of its swing: hip pitch +amp,
+    knee -2 amp, ankle pitch +amp. The three sum to zero, so the sole stays parallel to the base while
+    the leg shortens (amp 0.25 rad lifts the ankle ~7.5 cm at the default pose, robot_xml's model)."""
+    m = np.zeros((2, n_joints), np.float32)
+    for leg in range(2):
+        m[leg, hip_pitch_idx[leg]] = amp
+        m[leg, knee_idx[leg]] = -2.0 * amp
+        m[leg, ankle_pitch_idx[leg]] = amp
+    return m
+
+
+def swing_prior(phi_g, sched_stance, matrix, xp=np):
+    """Feed-forward joint offsets (n_joints,) of the optional gait prior (EnvConfig.gait_prior_amp):
+    each scheduled swing foot gets sin(pi h) times its row of `matrix` (0 at lift-off and
+    touch-down, the full offset mid-swing); stance feet, double support and standing get none."""
+    s = (1.0 - sched_stance) * xp.sin(np.pi * half_cycle_phase(phi_g, xp))
+    return s @ matrix

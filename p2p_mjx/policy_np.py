@@ -177,5 +177,7 @@ class NumpyPolicy:
         return x.astype(np.float64)
 
     def joint_targets(self, action) -> np.ndarray:
-        """Joint position targets before the env's PD pipeline (its delay buffer and low-pass)."""
+        """Joint position targets before the env's PD pipeline (its delay buffer and low-pass), without
+        the gait prior of a policy trained with one (config["env"]["gait_prior_amp"] > 0: the prior
+        depends on the gait clock, which p2p_mjx.deploy.P2PController keeps and adds)."""
         return self.default_qpos + self.action_scale * np.clip(action, -self.action_clip, self.action_clip)

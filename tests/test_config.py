@@ -18,12 +18,16 @@ def _clear_gin():
     gin.clear_config()
 
 
-@pytest.mark.parametrize("name", ["stage1", "stage2", "smoke"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.gin")))
 def test_gin_files_load(name):
     env, ppo = load_gin([CONFIGS / f"{name}.gin"])
     assert isinstance(env, EnvConfig)
     if name == "smoke":
         assert ppo.num_envs == 16 and env.episode_length_s == 2.0 and env.episode_steps == 200
+    if name == "fast_prior":
+        assert env.gait_prior_amp == 0.25 and env.commands.reset_moving and ppo.num_envs == 8192
+    else:
+        assert env.gait_prior_amp == 0.0  # the published method everywhere else
 
 
 def test_stage1_equals_defaults():
@@ -43,7 +47,7 @@ def test_stage2_values_equal_reference():
     # §2 yaw-rate range, §6 noise level, §9 learning rate
     assert env.commands.wz_range == (-0.8, 0.8) and env.noise.level == 1.0 and ppo.learning_rate == 1e-5
     # §7 S2 weights (the second number of each [S1; S2] pair); the others are shared with S1
-    s2 = dict(position=5, velocity=7, heading=6, yaw_rate=6, touchdown_speed=-1, upright=4, flat_base=-8,
+    s2 = dict(position=5, position_log=5, velocity=7, heading=6, yaw_rate=6, touchdown_speed=-1, upright=4, flat_base=-8,
               base_acc=0.3)
     for k, v in RewardWeights().as_dict().items():
         assert getattr(w, k) == pytest.approx(s2.get(k, v)), k

@@ -13,6 +13,7 @@ import pytest
 from p2p_mjx import commands
 from p2p_mjx.config import CommandConfig, EnvConfig
 from p2p_mjx.deploy import P2PController, Sensors, StandInPolicy
+from p2p_mjx.errors import UserError
 from p2p_mjx.robot import robot_spec
 
 
@@ -177,6 +178,38 @@ def test_actor_observation_matches_mjx_env(env_det):
     assert ctrls[0].clock.shifts == 1 and not ctrls[0].standing()  # the command clocks ran
     assert float(np.max(np.abs(ctrls[0].hist[:, :4] - ctrls[0].hist[-1, :4]))) > 0.1  # u changed
     print(f"max |obs_deploy - obs_mjx| = {worst:.2e}")
+
+
+def test_gait_prior_same_in_env_and_controller():
+    """With EnvConfig.gait_prior_amp > 0 the controller's q_cmd equals P2PEnv.joint_command at the
+    same clocks over a whole gait cycle; hand value at phi_g 0.2 (right foot mid-rise)."""
+    from p2p_mjx.env import P2PEnv
+
+    cfg = EnvConfig(gait_prior_amp=0.25)
+    env = P2PEnv(cfg)
+    spec = env.spec
+    xi = np.array([0.4, -0.1, 0.3])  # py0 <= -0.01: the right leg swings first
+    a = np.linspace(-1, 1, 12).astype(np.float32)
+    cmd0 = commands.initial_command(jax.random.PRNGKey(0), jnp.zeros(2), jnp.float32(0.0), cfg.commands)
+    for k in range(0, 90, 3):
+        cmd = cmd0.replace(xi0=jnp.asarray(xi, jnp.float32), T0=jnp.float32(1.8), k_move=jnp.int32(k),
+                           k_timer=jnp.int32(k), first_leg=jnp.bool_(True))
+        want = np.asarray(env.joint_command(jnp.asarray(a), cmd, jnp.bool_(False)))
+        ctrl = P2PController(Replay([a]), cfg=cfg)
+        c = ctrl.clock
+        c.xi0, c.T0, c.k_move, c.k_timer, c.first_leg = xi, 1.8, k, k, True
+        ctrl.policy_step(standing_sensors(spec))  # the first step after reset: no clock advance
+        np.testing.assert_allclose(ctrl.q_cmd, want, atol=1e-6, err_msg=f"k_move {k}")
+        if k == 18:  # phi_g 0.2, h 0.4: right hip pitch / knee / ankle pitch + 0.25 sin(0.4 pi) (1, -2, 1)
+            off = want - (spec.default_qpos + 0.25 * a)
+            r = [spec.indices(n)[1] for n in ("hip_pitch", "knee_pitch", "ankle_pitch")]
+            np.testing.assert_allclose(off[r], 0.25 * 0.951057 * np.array([1, -2, 1]), atol=1e-6)
+            np.testing.assert_allclose(np.delete(off, r), 0.0, atol=1e-6)
+    # a controller built for a prior-free config refuses a policy trained with the prior
+    pol = Replay([a])
+    pol.config = {"env": {"gait_prior_amp": 0.25}}
+    with pytest.raises(UserError, match="gait_prior_amp 0.25"):
+        P2PController(pol, cfg=EnvConfig())
 
 
 def test_fast_frame_equals_shared_builders():

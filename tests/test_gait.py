@@ -67,6 +67,24 @@ def test_stance_schedule(xp):
     np.testing.assert_array_equal(S(0.75, False, True), [1, 1])
 
 
+@pytest.mark.parametrize("xp", [np, jnp])
+def test_swing_prior(xp):
+    # joints 0..5 left, 6..11 right (hip pitch 2/8, knee 3/9, ankle pitch 4/10 as in RobotSpec)
+    m = gait.swing_prior_matrix([2, 8], [3, 9], [4, 10], 12, 0.25)
+    want_left = np.zeros(12)
+    want_left[[2, 3, 4]] = [0.25, -0.5, 0.25]
+    np.testing.assert_array_equal(m[0], want_left)
+    np.testing.assert_array_equal(m[1], np.roll(want_left, 6))
+    P = lambda phi_g, sched: np.asarray(gait.swing_prior(xp.asarray(phi_g), xp.asarray(sched), xp.asarray(m), xp))  # noqa: E731
+    # phi_g 0.2 -> h 0.4, sin(0.4 pi) = 0.951057; only the swing foot (right here) gets its row
+    np.testing.assert_allclose(P(0.2, [1.0, 0.0]), 0.951057 * m[1], atol=1e-6)
+    np.testing.assert_allclose(P(0.7, [0.0, 1.0]), 0.951057 * m[0], atol=1e-6)
+    # mid-swing (h 0.5) the full offset; zero at lift-off (h 0) and in stance or standing
+    np.testing.assert_allclose(P(0.25, [1.0, 0.0]), m[1], atol=1e-6)
+    np.testing.assert_allclose(P(0.0, [1.0, 0.0]), 0.0, atol=1e-6)
+    np.testing.assert_array_equal(P(0.2, [1.0, 1.0]), np.zeros(12))
+
+
 def test_foot_height_targets():
     sched = np.array([1.0, 0.0])  # left stance, right swing at phi_g = 0.125 -> h = 0.25
     z, dz = gait.foot_height_targets(np.float64(0.125), sched, False, 0.07, 0.10, TG)
