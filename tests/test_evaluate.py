@@ -300,10 +300,9 @@ def test_bad_policies(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and match in err[0], err
     # an env config (gin) whose action pipeline differs from the policy's: here a gait prior it was not trained with
-    argv = ["eval", "single", "--policy", str(other.parent / "ok.npz"), "--out", str(tmp_path / "o"),
-            "--gin_param", "EnvConfig.gait_prior_amp=0.25"]
-    write_stand_in_npz(other.parent / "ok.npz")
-    assert cli.main(argv) == 2
+    ok = write_stand_in_npz(tmp_path / "ok.npz")
+    assert cli.main(["eval", "single", "--policy", str(ok), "--out", str(tmp_path / "o"),
+                     "--gin_param", "EnvConfig.gait_prior_amp=0.25"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "trained with gait_prior_amp 0.0, the given EnvConfig has 0.25" in err[0], err
     assert cli.main(["eval", "results", "--from", str(tmp_path)]) == 2
