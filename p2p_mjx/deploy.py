@@ -135,9 +135,7 @@ class P2PController:
         self._neg_effort = -self.effort
         self._one_minus_lowpass = 1.0 - self.lowpass
         self._ng = command_math.gait_steps(cfg.commands, self.dt)
-        self._prior = (gait.swing_prior_matrix(spec.indices("hip_pitch"), spec.indices("knee_pitch"),
-                                               spec.indices("ankle_pitch"), spec.num_joints, cfg.gait_prior_amp)
-                       .astype(np.float64) if cfg.gait_prior_amp > 0 else None)
+        self._prior = spec.swing_prior_matrix(cfg.gait_prior_amp).astype(np.float64) if cfg.gait_prior_amp > 0 else None
         self._init_fk(model_xml)
         self._slices = obs_lib.layout_slices(obs_lib.ACTOR_LAYOUT)
         self._scales = np.concatenate([np.full(n, sc, np.float32) for _, n, sc in obs_lib.ACTOR_LAYOUT])

@@ -95,8 +95,7 @@ class P2PEnv:
         self.effort_weight = jnp.asarray(inv / inv.sum())
         self.noise_std = jnp.asarray(obs_lib.actor_noise_std(cfg.noise, s.obs_noise_joint_factor))
         self._foot_contacts = self._contacts_by_foot()
-        self.prior_matrix = jnp.asarray(gait.swing_prior_matrix(
-            s.indices("hip_pitch"), s.indices("knee_pitch"), s.indices("ankle_pitch"), s.num_joints, cfg.gait_prior_amp))
+        self.prior_matrix = jnp.asarray(s.swing_prior_matrix(cfg.gait_prior_amp))
         self.action_size = s.num_joints
         self.observation_size = {"state": obs_lib.ACTOR_DIM * obs_lib.ACTOR_FRAMES,
                                  "privileged_state": obs_lib.CRITIC_DIM * obs_lib.CRITIC_FRAMES}

@@ -56,7 +56,7 @@ def foot_height_targets(phi_g, sched_stance, standing, ankle_height=0.07, z_max=
 def swing_prior_matrix(hip_pitch_idx, knee_idx, ankle_pitch_idx, n_joints: int, amp: float) -> np.ndarray:
     """(2, n_joints) joint offsets of each leg (left, right) at the peak of its swing: hip pitch +amp,
     knee -2 amp, ankle pitch +amp. The three sum to zero, so the sole stays parallel to the base while
-    the leg shortens (amp 0.25 rad lifts the ankle ~7.5 cm at the default pose, robot_xml's model)."""
+    the leg shortens (amp 0.25 rad lifts the ankle ~7.5 cm at the default pose; tests/test_model.py)."""
     m = np.zeros((2, n_joints), np.float32)
     for leg in range(2):
         m[leg, hip_pitch_idx[leg]] = amp

@@ -85,6 +85,12 @@ class RobotSpec:
         f[np.concatenate([self.indices("ankle_pitch"), self.indices("ankle_roll")])] = 3.0
         return f
 
+    def swing_prior_matrix(self, amp: float) -> np.ndarray:
+        """gait.swing_prior_matrix for this robot's hip-pitch, knee and ankle-pitch joints."""
+        from p2p_mjx import gait
+        return gait.swing_prior_matrix(self.indices("hip_pitch"), self.indices("knee_pitch"),
+                                       self.indices("ankle_pitch"), self.num_joints, amp)
+
     def default_qpos_full(self) -> np.ndarray:
         """Full qpos (19,) at the default pose with the base at the nominal height."""
         return np.concatenate([[0.0, 0.0, NOMINAL_BASE_HEIGHT, 1.0, 0.0, 0.0, 0.0], self.default_qpos])

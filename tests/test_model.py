@@ -119,6 +119,23 @@ def test_robot_spec_consistent_with_model(model, spec):
 HOLD_KP_SCALE = 3.0  # smallest integer scale with ankle stiffness > m g h (see the module doc)
 
 
+@pytest.mark.parametrize("amp, lift_cm", [(0.10, 2.5), (0.17, 4.6), (0.25, 7.5), (0.30, 9.6)])
+def test_swing_prior_lifts_the_ankle_with_the_sole_flat(model, spec, amp, lift_cm):
+    # the numbers docs/METHOD.md ("Optional gait prior") quotes: forward kinematics, base fixed at the
+    # origin, the left leg's full mid-swing offset (spec.swing_prior_matrix row 0) on the default pose
+    d = mujoco.MjData(model)
+    d.qpos[:] = spec.default_qpos_full()
+    d.qpos[:3] = 0.0
+    mujoco.mj_kinematics(model, d)
+    z0 = d.xpos[spec.foot_body_ids[0], 2]
+    d.qpos[7:] += spec.swing_prior_matrix(amp)[0]
+    mujoco.mj_kinematics(model, d)
+    foot = spec.foot_body_ids[0]
+    assert 100 * (d.xpos[foot, 2] - z0) == pytest.approx(lift_cm, abs=0.1)
+    np.testing.assert_allclose(d.xmat[foot].reshape(3, 3)[:, 2], [0, 0, 1], atol=1e-6)  # sole parallel to the base
+    assert d.xpos[spec.foot_body_ids[1], 2] == pytest.approx(z0, abs=1e-9)  # the other leg untouched
+
+
 def _pd(spec, q, dq, kp_scale=HOLD_KP_SCALE):
     return np.clip(kp_scale * spec.kp * (spec.default_qpos - q) - spec.kd * dq, -spec.effort_limit, spec.effort_limit)
 
