@@ -15,12 +15,15 @@
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
+#   GIN_PARAMS="K=V .." extra bindings of a fresh run (each becomes a --gin_param)
 #   RUN_NAME=<name>    the run's folder runs/<name> (default stage1); packed runs (RESUME, .carry) hold <name>/
 #   RESUME=<run.tgz>   continue this packed run (e.g. experiments/checkpoints/*.tgz) with --resume
-#   INIT=<run.tgz>     a fresh run starts from this packed run's params + normalizer (--init_from)
+#   INIT=<run.tgz>     a fresh run starts from this packed run's params + normalizer (--init_from; the
+#                      packed folder's name does not matter)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
 #   SKIP_INSTALL=1     the wheels are already in /tmp/site (a warm machine)
-# Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/run.tgz.* (a previous job's run),
+# Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/<RUN_NAME>/run.tgz.* or
+# .carry/run.tgz.* (a previous job's run),
 # optionally .jaxcache/ (a previous job's jaxcache.tgz unpacked: compiled programs of the same card).
 set -u
 T0=$(date +%s)
@@ -60,10 +63,14 @@ if [ "${ABLATION:-0}" = 1 ]; then
   done
 fi
 RN=${RUN_NAME:-stage1}; RUN=runs/$RN; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
+for kv in ${GIN_PARAMS:-}; do ARGS="$ARGS --gin_param $kv"; done
+CARRY=.carry; ls .carry/$RN/run.tgz.* >/dev/null 2>&1 && CARRY=.carry/$RN
 if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the previous job's run
-elif ls .carry/run.tgz.* >/dev/null 2>&1; then mkdir -p runs; cat .carry/run.tgz.* | tar xz -C runs; ARGS=--resume
+elif ls $CARRY/run.tgz.* >/dev/null 2>&1; then mkdir -p runs; cat $CARRY/run.tgz.* | tar xz -C runs; ARGS=--resume
 elif [ -n "${RESUME:-}" ]; then mkdir -p runs; tar xzf "$RESUME" -C runs || exit 1; ARGS=--resume
-elif [ -n "${INIT:-}" ]; then mkdir -p runs/init; tar xzf "$INIT" -C runs/init || exit 1; ARGS="$ARGS --init_from runs/init/stage1"; fi
+elif [ -n "${INIT:-}" ]; then
+  mkdir -p runs/init_$RN; tar xzf "$INIT" -C runs/init_$RN || exit 1
+  src=$(dirname $(ls runs/init_$RN/*/config.json | head -1)); ARGS="$ARGS --init_from $src"; fi
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
   stamp "train $ARGS"
   python3 -m p2p_mjx.cli train $ARGS ${NUM_UPDATES:+--num_updates $NUM_UPDATES} --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress 2>&1 | quiet | tail -5
@@ -71,7 +78,7 @@ if [ "${TRAIN_MIN:-0}" != 0 ]; then
 import csv
 import os
 rows = list(csv.DictReader(open(os.environ["RUN"] + "/metrics.csv")))
-keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "move_end/position", "move_end/heading", "fell", "lr"]
+keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "move_end/position", "move_end/heading", "move_end/progress", "fell", "lr"]
 for r in rows[:: max(len(rows) // 15, 1)] + rows[-1:]:
     print({k: f"{float(r[k]):.4g}" for k in keys if k in r and r[k]})
 PY

@@ -170,6 +170,10 @@ class RewardWeights(_Validated):
     joint_power: float = -2.5e-6
     joint_acc: float = -3e-8
     base_collision: float = -1.0
+    # Not in the paper (0 = off): broad-kernel tracking terms that keep a gradient at large errors
+    # (rewards.velocity_coarse / position_coarse; experiments/configs/fast_coarse.gin).
+    velocity_coarse: float = 0.0
+    position_coarse: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)

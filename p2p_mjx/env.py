@@ -68,7 +68,7 @@ class State:
 
 
 # Per-step metrics that are nonzero only at the end of a moving period (see P2PEnv._error_metrics).
-MOVE_END_METRICS = ("move_end/count", "move_end/position", "move_end/heading")
+MOVE_END_METRICS = ("move_end/count", "move_end/position", "move_end/heading", "move_end/distance")
 
 
 class P2PEnv:
@@ -228,7 +228,7 @@ class P2PEnv:
         done = fell | truncation
         cmd, shifted = commands.advance(cmd, k_cmd, meas["pos"][:2], yaw, cfg.commands, self.dt)
         metrics = {f"reward/{k}": v for k, v in terms.items()}
-        metrics.update(self._error_metrics(state.targets, meas, yaw, shifted & ~standing))
+        metrics.update(self._error_metrics(state.targets, meas, yaw, shifted & ~standing, state.cmd.xi0))
         new = state.replace(data=data, cmd=cmd, ctrl=ctrl, gait=gm, yaw=yaw, key=key, reward=reward,
                             done=done.astype(jnp.float32), metrics=metrics,
                             info={"truncation": truncation.astype(jnp.float32), "steps": steps,
@@ -366,7 +366,7 @@ class P2PEnv:
         return ("err/position_track", "err/heading_track", "err/position_final", "err/heading_final",
                 "standing", "fell", *MOVE_END_METRICS)
 
-    def _error_metrics(self, t: Targets, meas, yaw, move_end) -> dict:
+    def _error_metrics(self, t: Targets, meas, yaw, move_end, xi0) -> dict:
         e_pos = jnp.linalg.norm(t.p_end - meas["pos"][:2])
         e_yaw = jnp.abs(t.th_end - yaw)
         m = move_end.astype(jnp.float32)  # this step ended a moving period (the clock shifted)
@@ -376,7 +376,9 @@ class P2PEnv:
                 "standing": t.standing.astype(jnp.float32), "fell": self._fell(meas).astype(jnp.float32),
                 # event-weighted: the trainer logs sum(position) / sum(count) (ppo.event_means), i.e. the
                 # mean error to the commanded end pose at the moment each move's period ends
-                "move_end/count": m, "move_end/position": m * e_pos, "move_end/heading": m * e_yaw}
+                "move_end/count": m, "move_end/position": m * e_pos, "move_end/heading": m * e_yaw,
+                # the commanded distance of that move (= its position error had the robot stood still)
+                "move_end/distance": m * jnp.linalg.norm(xi0[:2])}
 
     # ------------------------------------------------------------------------ scripted commands
     def set_script(self, state: State, xis, durations) -> State:

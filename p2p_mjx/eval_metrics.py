@@ -102,6 +102,24 @@ def sparc(speed, dt: float, fc: float = SPARC_FC, amp_th: float = SPARC_AMP, pad
     return float(-np.sum(np.sqrt((np.diff(f) / (f[-1] - f[0])) ** 2 + np.diff(mag) ** 2)))
 
 
+def response(xi, err, mask=None) -> dict:
+    """How much of the commanded motion happened, over the robots under mask: `covered` =
+    1 - sum |e_xy| / sum |xi_xy| (1 on target, 0 for a robot that stood still, < 0 further away than
+    at the start), and per axis the least-squares gain of achieved on commanded displacement,
+    gain_k = sum(a_k xi_k) / sum(xi_k^2) with a = xi + e (1 = tracks, 0 = ignores the command,
+    < 0 = moves the other way). xi, err (n, 3) = (x, y, heading) in the start frame; None where the
+    commands under mask have no extent."""
+    xi, err = np.asarray(xi, np.float64), np.asarray(err, np.float64)
+    m = np.all(np.isfinite(err), axis=-1) if mask is None else (np.asarray(mask, bool) & np.all(np.isfinite(err), axis=-1))
+    xi, a = xi[m], xi[m] + err[m]
+    d = np.linalg.norm(xi[:, :2], axis=-1).sum()
+    out = {"covered": float(1.0 - np.linalg.norm(err[m][:, :2], axis=-1).sum() / d) if d > 0 else None}
+    for k, name in enumerate(("x", "y", "heading")):
+        c2 = float(np.sum(xi[:, k] ** 2))
+        out[f"gain_{name}"] = float(np.sum(a[:, k] * xi[:, k]) / c2) if c2 > 0 else None
+    return out
+
+
 def stats(x, mask=None) -> dict:
     """mean/std/max of finite entries (under mask); None when there are none."""
     x = np.asarray(x, np.float64)

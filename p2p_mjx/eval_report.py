@@ -50,15 +50,17 @@ def table(res: dict) -> str:
 
 def _table_single(res):
     p = M.PAPER["single"]
-    rows = ["| T_c (s) | n | pos err mean (std) m | heading err mean (std) rad | falls | steps (min, sched) | "
-            "settle s (settled) | SPARC |", "|---|---|---|---|---|---|---|---|"]
+    rows = ["| T_c (s) | n | pos err mean (std) m | heading err mean (std) rad | falls | covered (gain x, y, yaw) | "
+            "steps (min, sched) | settle s (settled) | SPARC |", "|---|---|---|---|---|---|---|---|---|"]
     for g in res["groups"].values():
         rows.append(f"| {g['duration_s']:.1f} | {g['n']} | {_ms(g['pos_err_mean'], g['pos_err_std'])} | "
                     f"{_ms(g['heading_err_mean'], g['heading_err_std'])} | {g['fall_rate']:.3f} | "
+                    f"{_f(g.get('covered'), 2)} ({_f(g.get('gain_x'), 2)}, {_f(g.get('gain_y'), 2)}, "
+                    f"{_f(g.get('gain_heading'), 2)}) | "
                     f"{_f(g['steps_mean'], 1)} ({_f(g['min_steps_mean'], 1)}, {_f(g['scheduled_steps_mean'], 0)}) | "
                     f"{_f(g['settle_time_mean'], 2)} ({_f(g['settled_frac'], 2)}) | {_f(g['sparc_mean'], 2)} |")
     rows.append(f"| paper | 1000 | < {p['pos_mean_max']} (< {p['pos_std_max']}) | < {p['heading_mean_max']} "
-                f"(< {p['heading_std_max']}) | - | - | - | - |")
+                f"(< {p['heading_std_max']}) | - | - | - | - | - |")
     return "\n".join(rows)
 
 

@@ -348,10 +348,10 @@ def single(pol: NumpyPolicy, env_cfg: EnvConfig, n_per_group: int = 1000, durati
         res["groups"][f"{T:.1f}"] = {
             "duration_s": float(T), "n": int(g.sum()), "fall_rate": float(fell[g].mean()),
             "pos_err_mean": ps["mean"], "pos_err_std": ps["std"], "heading_err_mean": hs["mean"],
-            "heading_err_std": hs["std"], **_extra(sub, ok[:, None])}
+            "heading_err_std": hs["std"], **M.response(xi, sc["err_rest"][:, 0], ok), **_extra(sub, ok[:, None])}
     all_ok = ~fell
     res["overall"] = {"fall_rate": float(fell.mean()), "pos_err_mean": M.stats(pos, all_ok)["mean"],
-                      "heading_err_mean": M.stats(head, all_ok)["mean"],
+                      "heading_err_mean": M.stats(head, all_ok)["mean"], **M.response(xi, sc["err_rest"][:, 0], all_ok),
                       **_extra({k: v[:, :1] for k, v in sc.items()}, all_ok[:, None])}
     return res, sim, sc
 

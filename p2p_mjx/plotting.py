@@ -13,6 +13,7 @@ PANELS = (
     ("episode length (steps)", ("episode/length",)),
     ("tracking errors", ("err/",)),
     ("error when a move's period ends", ("move_end/position", "move_end/heading")),
+    ("share of the commanded distance covered", ("move_end/progress",)),
     ("reward terms (weighted)", ("reward/",)),
     ("losses", ("loss/policy_loss", "loss/v_loss", "loss/entropy_loss")),
     ("KL and learning rate", ("loss/kl_mean", "lr")),

@@ -190,16 +190,22 @@ def place(ts: TrainState, mesh: Mesh) -> TrainState:
 
 def event_means(m: dict, axis_name=None) -> dict:
     """The env's move-end metrics as means over events, not steps: "move_end/count" is 1 on the step
-    that ends a moving period, "move_end/position|heading" the error there (else 0). Returns the number
-    of moves that ended (over all robots and steps of the rollout) and the mean error over them, NaN
-    when none ended. `axis_name`: also sum over the devices of that shard_map axis."""
+    that ends a moving period, "move_end/position|heading" the error there and "move_end/distance" the
+    commanded distance (else 0). Returns the number of moves that ended (over all robots and steps of
+    the rollout), the mean error and distance over them (NaN when none ended), and "move_end/progress"
+    = 1 - sum(error) / sum(distance): the share of the commanded distance covered (0 for a robot that
+    stands still; unlike the mean error it does not favour the short moves that end in short episodes). `axis_name`: also sum over the devices of that shard_map axis."""
     if "move_end/count" not in m:
         return {}
     total = (lambda x: jax.lax.psum(jnp.sum(x), axis_name)) if axis_name else jnp.sum
     n = total(m["move_end/count"])
     out = {"move_end/count": n}
-    for k in ("move_end/position", "move_end/heading"):
-        out[k] = jnp.where(n > 0, total(m[k]) / jnp.maximum(n, 1.0), jnp.nan)
+    for k in ("move_end/position", "move_end/heading", "move_end/distance"):
+        if k in m:
+            out[k] = jnp.where(n > 0, total(m[k]) / jnp.maximum(n, 1.0), jnp.nan)
+    if "move_end/distance" in m:  # share of the commanded distance covered: 1 = on target, 0 = stood still
+        d = total(m["move_end/distance"])
+        out["move_end/progress"] = jnp.where(d > 0, 1.0 - total(m["move_end/position"]) / jnp.maximum(d, 1e-9), jnp.nan)
     return out
 
 

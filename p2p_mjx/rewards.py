@@ -113,6 +113,22 @@ def velocity(c):
 
 
 @term
+def velocity_coarse(c):
+    """Not in the paper (weight 0 by default): a broad kernel exp(-2 m) over velocity's m, so that a
+    robot far from the desired velocity (stepping in place: m ~ 0.3-0.6 m/s) still feels a gradient
+    where the paper's exp(-20 m) is flat; the optimum (m = 0) is the same."""
+    m = jnp.mean(jnp.linalg.norm(c.vdes_hist - c.vmeas_hist, axis=-1))
+    return jnp.exp(-2 * m)
+
+
+@term
+def position_coarse(c):
+    """Not in the paper (weight 0 by default): exp(-2 e), e = |p_hat - p|, the broad counterpart of
+    position's exp(-10 e) for lags of 0.3-1 m; 0 while standing."""
+    return jnp.exp(-2 * _n(c.p_hat - c.p)) * _moving(c)
+
+
+@term
 def heading(c):
     e = jnp.abs(c.th - c.th_hat)
     e_end = jnp.abs(c.th_end - c.th)

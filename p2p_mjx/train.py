@@ -36,7 +36,8 @@ from p2p_mjx.config import EnvConfig, PPOConfig, config_hash
 METRICS_CSV = "metrics.csv"
 # what the progress bar shows (when the env reports it)
 _BAR = {"reward/total": "rew", "episode/return": "ep_ret", "err/position": "e_pos", "err/heading": "e_yaw",
-        "err/position_track": "e_pos", "err/heading_track": "e_yaw", "move_end/position": "e_end", "lr": "lr"}
+        "err/position_track": "e_pos", "err/heading_track": "e_yaw", "move_end/position": "e_end",
+        "move_end/progress": "prog", "lr": "lr"}
 
 
 class TrainingDiverged(UserError):

@@ -190,7 +190,8 @@ def test_scripted_commands_via_env(env_det):
 def test_move_end_metrics_only_on_the_step_that_ends_a_move(env_det):
     """move_end/count is 1 on the step whose clock shift ends a moving period (0 when a standing
     period ends, 0 mid-period), and move_end/position|heading are then the distance and heading error
-    to that period's end pose, p_end and th_end as they were before the step."""
+    to that period's end pose, p_end and th_end as they were before the step; move_end/distance the
+    commanded distance |(px0, py0)|."""
     ce, env = env_det, env_det.env
     one = jax.tree.map(lambda x: x[0], ce.reset(ce.keys(6)))
     one = env.set_script(one, [[0.3, 0.1, -0.2]], [0.9])
@@ -210,3 +211,5 @@ def test_move_end_metrics_only_on_the_step_that_ends_a_move(env_det):
     np.testing.assert_allclose(after.metrics["move_end/position"], e_pos, rtol=1e-5)
     np.testing.assert_allclose(after.metrics["move_end/heading"], e_yaw, rtol=1e-5, atol=1e-7)
     assert np.all(e_pos > 0.2)  # zero actions: the robot is still near the start, 0.32 m from the end pose
+    np.testing.assert_allclose(after.metrics["move_end/distance"], np.hypot(0.3, 0.1), rtol=1e-6)  # |xi0_xy|
+    np.testing.assert_array_equal(st.metrics["move_end/distance"], 0.0)  # mid-move

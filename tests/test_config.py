@@ -24,10 +24,17 @@ def test_gin_files_load(name):
     assert isinstance(env, EnvConfig)
     if name == "smoke":
         assert ppo.num_envs == 16 and env.episode_length_s == 2.0 and env.episode_steps == 200
-    if name == "fast_prior":
+    w = env.rewards
+    if name in ("fast_prior", "fast_reflike_prior", "fast_coarse"):
         assert env.gait_prior_amp == 0.25 and env.commands.reset_moving and ppo.num_envs == 8192
     else:
         assert env.gait_prior_amp == 0.0  # the published method everywhere else
+    if name in ("fast_reflike", "fast_reflike_prior", "fast_coarse"):
+        assert env.pd_target_lowpass == 0.0 and ppo.init_action_std == 1.0 and not ppo.normalize_observations
+    if name == "fast_coarse":
+        assert (w.velocity_coarse, w.position_coarse) == (6.0, 4.0) and w.velocity == 6.0
+    else:
+        assert w.velocity_coarse == 0.0 and w.position_coarse == 0.0  # not in the paper: off
 
 
 def test_stage1_equals_defaults():

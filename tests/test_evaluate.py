@@ -117,7 +117,8 @@ def _single_like(a, n_moves=1):
         lim = [0.6 * 0.45 if xi[0] >= 0 else 0.4 * 0.45, 0.4 * 0.45, 0.6 * 0.45]
         mn = math.ceil(max(abs(xi[0]) / lim[0], abs(xi[1]) / lim[1], abs(xi[2]) / lim[2]) - 1e-9)
         out.append(dict(err=_err(P[i, s], xi, P[i, r]), fell=bool(F[i, :r + 1].max() > 0.5), steps=_rising(C[i], s, r),
-                        min_steps=mn, settle=_settle(V[i], e, r), sparc=_sparc(V[i, s + 1:r + 1], DT), s=s, e=e, r=r))
+                        min_steps=mn, settle=_settle(V[i], e, r), sparc=_sparc(V[i, s + 1:r + 1], DT), s=s, e=e, r=r,
+                        xi=xi))
     return out
 
 
@@ -145,6 +146,11 @@ def test_single(all_out):
     _close(g["scheduled_steps_mean"], 2 * MOVE / 0.9)
     _close(g["settle_time_mean"], _mean([r["settle"] for r in ok]))
     _close(g["sparc_mean"], _mean([r["sparc"] for r in ok]), 1e-6)
+    xi = np.array([r["xi"] for r in ok], np.float64)
+    ach = xi + np.array([r["err"] for r in ok])
+    _close(g["covered"], 1 - sum(pos) / float(np.sum(np.hypot(xi[:, 0], xi[:, 1]))))
+    for k, name in enumerate(("x", "y", "heading")):
+        _close(g[f"gain_{name}"], float(ach[:, k] @ xi[:, k] / (xi[:, k] @ xi[:, k])))
 
 
 def test_continuous(all_out):
@@ -268,6 +274,16 @@ def test_metric_helpers():
     assert -1.8 < eval_metrics.sparc(bell, 0.01) < -1.4 and eval_metrics.sparc(wobbly, 0.01) < eval_metrics.sparc(bell, 0.01)
     assert eval_metrics.sparc(bell, 0.01) == pytest.approx(_sparc(bell, 0.01))
     assert list(eval_metrics.min_steps(np.array([[0.54, 0, 0], [-0.2, 0, 0], [0, 0, 0]]), CFG.commands)) == [2, 2, 0]
+    # two commands: (0.6, 0.8, 0.5) reached to e = (-0.3, 0.4, 0) (|e_xy| 0.5 of 1.0), and (0.3, 0, -0.5)
+    # not moved at all (e = -xi); a third one masked out
+    xi = np.array([[0.6, 0.8, 0.5], [0.3, 0.0, -0.5], [9.0, 9.0, 9.0]])
+    err = np.array([[-0.3, 0.4, 0.0], [-0.3, 0.0, 0.5], [0.0, 0.0, 0.0]])
+    r = eval_metrics.response(xi, err, np.array([True, True, False]))
+    assert r["covered"] == pytest.approx(1 - (0.5 + 0.3) / (1.0 + 0.3))
+    # achieved x (0.3, 0), y (1.2, 0), heading (0.5, 0)
+    assert r["gain_x"] == pytest.approx(0.18 / 0.45) and r["gain_y"] == pytest.approx(0.96 / 0.64)
+    assert r["gain_heading"] == pytest.approx(0.25 / 0.5)
+    assert eval_metrics.response(np.zeros((2, 3)), np.zeros((2, 3)))["covered"] is None
 
 
 # ------------------------------------------------------------------------------- bad arguments

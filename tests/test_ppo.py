@@ -153,6 +153,12 @@ def test_event_means_average_over_moves_not_steps():
     none = event_means({"move_end/count": 0 * count, "move_end/position": pos, "move_end/heading": pos})
     assert float(none["move_end/count"]) == 0.0 and np.isnan(float(none["move_end/position"]))
     assert event_means({"err/position": pos}) == {}
+    # commanded distances 0.5 and 1.5 m: mean 1.0; progress = 1 - (0.2 + 0.4) / (0.5 + 1.5) = 0.7
+    dist = jnp.array([[0.0, 0.5], [0.0, 0.0], [1.5, 0.0]])
+    out = event_means({"move_end/count": count, "move_end/position": pos, "move_end/heading": pos,
+                       "move_end/distance": dist})
+    np.testing.assert_allclose(float(out["move_end/distance"]), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(float(out["move_end/progress"]), 0.7, rtol=1e-6)
 
 
 def test_metrics_csv_widens_for_a_new_column(tmp_path):

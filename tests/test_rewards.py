@@ -36,6 +36,11 @@ CASES = {  # term: [(overrides, expected, hand computation)]
         (dict(vdes_hist=A([[0.5, 0.0]] * 3), vmeas_hist=A([[0.2, 0.0], [0.5, 0.4], [0.5, 0.0]])),
          e(-20 * 0.7 / 3) - 0.7 * 0.7 / 3),
         (dict(), 1.0)],
+    "velocity_coarse": [  # m = 0.7 / 3 as above
+        (dict(vdes_hist=A([[0.5, 0.0]] * 3), vmeas_hist=A([[0.2, 0.0], [0.5, 0.4], [0.5, 0.0]])), e(-2 * 0.7 / 3)),
+        (dict(), 1.0)],
+    "position_coarse": [  # e = 0.5
+        (dict(p_hat=A([0.3, 0.4])), e(-1.0)), (dict(), 1.0), (dict(p_hat=A([0.3, 0.4]), standing=1.0), 0.0)],
     "heading": [(dict(th=0.1, th_hat=0.3, th_end=0.5), e(-2.0) - 0.3 + 0.5 * e(-4.0))],  # e 0.2, e_end 0.4
     "yaw_rate": [(dict(w_f=0.5, omega_z_world=0.3), e(-4.0) - 0.1)],  # e = 0.2
     "stop": [  # |v_b| 0.05, |omega_b| 0.1, |q_err| 0.1, |g_xy| 0.01
@@ -113,7 +118,7 @@ def test_term(name, i):
 
 def test_registry_matches_weights():
     assert set(rewards.REWARDS) == {f.name for f in dataclasses.fields(RewardWeights)}
-    assert len(rewards.REWARDS) == 31  # REFERENCE.md's 30, the position reward split in two
+    assert len(rewards.REWARDS) == 33  # REFERENCE.md's 30, the position reward split in two, 2 coarse (off)
 
 
 def test_weight_signs_stage1():
