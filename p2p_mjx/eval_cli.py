@@ -118,12 +118,22 @@ def load_policy(path, tmpdir: str | None = None):
     return pol
 
 
-def _meta(args, env_source: str, device: str) -> dict:
+def _git_commit(here=None) -> str | None:
+    """HEAD of the checkout this package runs from (or of `here`), "+dirty" when tracked files differ
+    from it, so a result computed with uncommitted code does not claim a commit it did not run."""
+    here = pathlib.Path(__file__).resolve().parent if here is None else here
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                                cwd=pathlib.Path(__file__).resolve().parent).stdout.strip() or None
+        git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, timeout=10, cwd=here).stdout.strip()
+        commit = git("rev-parse", "HEAD") or None
+        if commit and git("status", "--porcelain", "--untracked-files=no"):
+            commit += "+dirty"
+        return commit
     except Exception:
-        commit = None
+        return None
+
+
+def _meta(args, env_source: str, device: str) -> dict:
+    commit = _git_commit()
     return {"policy": str(args.policy), "command": "p2p-mjx " + shlex.join(sys.argv[1:] if args._argv is None else args._argv),
             "commit": commit, "device": device, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "env_config_source": env_source}

@@ -335,3 +335,20 @@ def test_single_p2p_keeps_its_earlier_api(policy, all_out, tmp_path):
     assert isinstance(g["pos_err_mean"], float) and len(g["pos_err"]) == len(g["fell"]) == 4
     evaluate.write(res, tmp_path)
     assert (tmp_path / "table.md").read_text().startswith("| T_c")
+
+
+def test_commit_is_marked_dirty_when_tracked_files_differ(tmp_path):
+    import subprocess
+    from p2p_mjx.eval_cli import _git_commit
+    git = lambda *a: subprocess.run(["git", "-c", "user.email=t@t", "-c", "user.name=t", *a], cwd=tmp_path,
+                                    check=True, capture_output=True, text=True).stdout.strip()
+    git("init", "-q")
+    (tmp_path / "f.txt").write_text("a")
+    git("add", "f.txt")
+    git("commit", "-q", "-m", "one")
+    head = git("rev-parse", "HEAD")
+    (tmp_path / "new.txt").write_text("untracked files do not count")
+    assert _git_commit(tmp_path) == head
+    (tmp_path / "f.txt").write_text("b")
+    assert _git_commit(tmp_path) == head + "+dirty"
+    assert _git_commit(tmp_path / "missing") is None
