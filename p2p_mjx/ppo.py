@@ -194,7 +194,8 @@ def event_means(m: dict, axis_name=None) -> dict:
     commanded distance (else 0). Returns the number of moves that ended (over all robots and steps of
     the rollout), the mean error and distance over them (NaN when none ended), and "move_end/progress"
     = 1 - sum(error) / sum(distance): the share of the commanded distance covered (0 for a robot that
-    stands still; unlike the mean error it does not favour the short moves that end in short episodes). `axis_name`: also sum over the devices of that shard_map axis."""
+    stands still; unlike the mean error it does not favour the short moves that end in short
+    episodes). `axis_name`: also sum over the devices of that shard_map axis."""
     if "move_end/count" not in m:
         return {}
     total = (lambda x: jax.lax.psum(jnp.sum(x), axis_name)) if axis_name else jnp.sum
