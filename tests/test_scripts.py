@@ -1,0 +1,40 @@
+"""The GPU-machine shell scripts parse (a syntax error would only show on the device, costing a job)."""
+from __future__ import annotations
+
+import pathlib
+import subprocess
+
+import pytest
+
+EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+SCRIPTS = sorted(EXPERIMENTS.glob("*.sh"))
+
+
+def test_there_are_scripts():
+    assert {"gpu_job.sh", "gpu_pair.sh"} <= {p.name for p in SCRIPTS}
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
+def test_script_parses(script):
+    r = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_pair_splits_its_specs(tmp_path):
+    """gpu_pair.sh hands each job its name, gin file, gin bindings and INIT/RESUME (a stub gpu_job.sh
+    prints what it got)."""
+    exp = tmp_path / "experiments"
+    exp.mkdir()
+    (exp / "gpu_pair.sh").write_text((EXPERIMENTS / "gpu_pair.sh").read_text())
+    (exp / "gpu_job.sh").write_text('echo "$RUN_NAME|$GIN|$GIN_PARAMS|$INIT|$RESUME|$OUT|$SKIP_INSTALL"\n')
+    out = tmp_path / "out"
+    env = {"PATH": "/usr/bin:/bin", "OUT": str(out), "SKIP_INSTALL": "1",
+           "PAIR_A": "a cfg/a.gin RESUME=ck/a.tgz X.y=1",
+           "PAIR_B": "b cfg/b.gin INIT=ck/a.tgz X.y=2 Z.w=3"}
+    r = subprocess.run(["bash", "experiments/gpu_pair.sh"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    got_a = (out / "a.log").read_text().strip().split("|")
+    got_b = (out / "b.log").read_text().strip().split("|")
+    assert [got_a[0], got_a[1], got_a[2].split(), got_a[3], got_a[4]] == ["a", "cfg/a.gin", ["X.y=1"], "", "ck/a.tgz"]
+    assert [got_b[0], got_b[1], got_b[2].split(), got_b[3], got_b[4]] == ["b", "cfg/b.gin", ["X.y=2", "Z.w=3"], "ck/a.tgz", ""]
+    assert got_a[5] == str(out / "a") and got_b[5] == str(out / "b") and got_a[6] == got_b[6] == "1"
