@@ -38,3 +38,9 @@ def test_pair_splits_its_specs(tmp_path):
     assert [got_a[0], got_a[1], got_a[2].split(), got_a[3], got_a[4]] == ["a", "cfg/a.gin", ["X.y=1"], "", "ck/a.tgz"]
     assert [got_b[0], got_b[1], got_b[2].split(), got_b[3], got_b[4]] == ["b", "cfg/b.gin", ["X.y=2", "Z.w=3"], "ck/a.tgz", ""]
     assert got_a[5] == str(out / "a") and got_b[5] == str(out / "b") and got_a[6] == got_b[6] == "1"
+
+
+@pytest.mark.parametrize("script", sorted(EXPERIMENTS.glob("*.py")), ids=lambda p: p.name)
+def test_python_script_compiles_and_has_help(script):
+    r = subprocess.run(["python3", str(script), "--help"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "usage" in r.stdout, r.stderr
