@@ -18,7 +18,7 @@
 #   GIN_PARAMS="K=V .." extra bindings of a fresh run (each becomes a --gin_param)
 #   RUN_NAME=<name>    the run's folder runs/<name> (default stage1); packed runs (RESUME, .carry) hold <name>/
 #   RESUME=<run.tgz>   continue this packed run (e.g. experiments/checkpoints/*.tgz) with --resume
-#   INIT=<run.tgz>     a fresh run starts from this packed run's params + normalizer (--init_from; the
+#   INIT=<run.tgz>     a fresh run starts from this packed run's params, normalizer, Adam moments (--init_from; the
 #                      packed folder's name does not matter)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
 #   SKIP_INSTALL=1     the wheels are already in /tmp/site (a warm machine)

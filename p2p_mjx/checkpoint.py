@@ -7,8 +7,8 @@ Layout of a run directory:
 
 A checkpoint stores the TrainState as a flat {index: array} dict and, in "meta", the key path of each
 array (`jax.tree_util.keystr`). Restoring matches arrays to a template by key path, so a caller can
-restore the whole state (resume) or only some subtrees (params + normalizer for --init_from or
-export) without rebuilding the other run's env states. Orbax writes into a temporary directory and
+restore the whole state (resume) or only some subtrees (params, normalizer and optimizer for
+--init_from; params + normalizer for export) without rebuilding the other run's env states. Orbax writes into a temporary directory and
 renames it when complete, so an interrupted save never replaces the previous good checkpoint; we
 write synchronously (a save is small next to an update) and keep the last two.
 """

@@ -129,8 +129,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     """Train (or continue) the run in `run_dir`; returns where it stopped and the logged rows.
 
     resume: continue from run_dir's last checkpoint with run_dir's saved config (env_cfg/ppo_cfg
-      must then be None). init_from: a finished run whose params + normalizer start this one (fresh
-      optimizer, this run's config). num_updates: total updates to reach (default PPOConfig.num_updates).
+      must then be None). init_from: a finished run whose params, normalizer and Adam moments start this one
+      (this run's config and learning rate, fresh counters). num_updates: total updates to reach (default PPOConfig.num_updates).
     env / weights: inject an env with P2PEnv's contract (tests) and reward weights (default: the env's).
     """
     run_dir = pathlib.Path(run_dir)
@@ -240,7 +240,11 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
 
 
 def _init_from(ts: ppo.TrainState, src: pathlib.Path, env, ppo_cfg: PPOConfig, mesh) -> ppo.TrainState:
-    """Params + normalizer of run `src` (e.g. stage 1); optimizer, env states and key stay fresh."""
+    """Params, normalizer and Adam moments of run `src` (e.g. stage 1), with this config's learning
+    rate; env states, counters and key stay fresh. The moments come along (as RSL-RL's resume loads
+    the optimizer) because a fresh Adam's first steps move every weight by the full rate whatever the
+    gradient: from a trained policy that first update had a KL of 12.5 and halved the reward per
+    step (docs/BENCHMARKS.md, "Starting from a trained run")."""
     if not src.is_dir():
         raise UserError(f"--init_from {src}: run directory not found")
     _, src_ppo, d = load_config(src)
@@ -251,8 +255,9 @@ def _init_from(ts: ppo.TrainState, src: pathlib.Path, env, ppo_cfg: PPOConfig, m
     if d.get("observation_size") not in (None, dict(env.observation_size)):
         raise UserError(f"--init_from {src}: observation sizes {d['observation_size']} differ from the env's "
                         f"{dict(env.observation_size)}")
-    restored, _ = Checkpointer(src, read_only=True).restore(ts, prefixes=(".params", ".normalizer"))
-    params = jax.tree.map(np.asarray, restored.params)
-    ts = ts.replace(params=params, normalizer=restored.normalizer,
-                    opt_state=ppo.make_optimizer(ppo_cfg).init(params))
+    restored, _ = Checkpointer(src, read_only=True).restore(ts, prefixes=(".params", ".normalizer", ".opt_state"))
+    opt = restored.opt_state
+    hp = dict(opt.hyperparams, learning_rate=np.asarray(ppo_cfg.learning_rate, np.asarray(opt.hyperparams["learning_rate"]).dtype))
+    ts = ts.replace(params=jax.tree.map(np.asarray, restored.params), normalizer=restored.normalizer,
+                    opt_state=opt._replace(hyperparams=hp))
     return ppo.place(ts, mesh)

@@ -14,7 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="extra gin bindings, e.g. PPOConfig.num_envs=1024 (several per flag, or the flag repeated)")
     p.add_argument("--run_dir", required=True, help="where checkpoints, config.json and logs go")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its last checkpoint")
-    p.add_argument("--init_from", metavar="DIR", help="start from another run's params + normalizer (stage 2)")
+    p.add_argument("--init_from", metavar="DIR", help="start from another run's params, normalizer and Adam moments, with this config (stage 2)")
     p.add_argument("--max_minutes", type=float, help="stop cleanly (with a checkpoint) after this wall-clock")
     p.add_argument("--num_updates", type=int, help="total updates to reach (default: PPOConfig.num_updates)")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")

@@ -115,7 +115,7 @@ def test_interrupted_save_leaves_previous_checkpoint_loadable():
     assert r.update == 8 and Checkpointer(run).all_steps() == [4, 8]
 
 
-def test_init_from_takes_params_and_normalizer_only():
+def test_init_from_takes_params_normalizer_and_adam_moments_with_its_own_rate():
     src = tmpdir("stage1")
     a = train(src, EnvConfig(), TOY_CFG, num_updates=4, env=toy_env(), return_state=True, **Q)
     cfg2 = TOY_CFG.__class__(**{**TOY_CFG.__dict__, "learning_rate": 1e-5})
@@ -123,6 +123,10 @@ def test_init_from_takes_params_and_normalizer_only():
               return_state=True, **Q)
     assert _max_diff(a.state.params, b.state.params) == 0.0
     assert _max_diff(a.state.normalizer, b.state.normalizer) == 0.0
+    adam_a, adam_b = a.state.opt_state.inner_state[1][0], b.state.opt_state.inner_state[1][0]
+    assert int(adam_a.count) > 0 and int(adam_b.count) == int(adam_a.count)
+    assert _max_diff(adam_a.mu, adam_b.mu) == 0.0 and _max_diff(adam_a.nu, adam_b.nu) == 0.0
+    assert _max_diff(adam_a.nu, jax.tree.map(np.zeros_like, adam_a.nu)) > 0  # not a fresh Adam
     assert int(b.state.update) == 0 and np.isclose(float(b.state.opt_state.hyperparams["learning_rate"]), 1e-5)
     with pytest.raises(UserError, match="network sizes"):
         bad = TOY_CFG.__class__(**{**TOY_CFG.__dict__, "policy_hidden": (8,)})
