@@ -129,8 +129,9 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
     """Train (or continue) the run in `run_dir`; returns where it stopped and the logged rows.
 
     resume: continue from run_dir's last checkpoint with run_dir's saved config (env_cfg/ppo_cfg
-      must then be None). init_from: a finished run whose params, normalizer and Adam moments start this one
-      (this run's config and learning rate, fresh counters). num_updates: total updates to reach (default PPOConfig.num_updates).
+      must then be None). init_from: a finished run whose params, normalizer and Adam moments start
+      this one (this run's config and learning rate, fresh counters). num_updates: total updates to
+      reach (default PPOConfig.num_updates).
     env / weights: inject an env with P2PEnv's contract (tests) and reward weights (default: the env's).
     """
     run_dir = pathlib.Path(run_dir)
@@ -243,8 +244,8 @@ def _init_from(ts: ppo.TrainState, src: pathlib.Path, env, ppo_cfg: PPOConfig, m
     """Params, normalizer and Adam moments of run `src` (e.g. stage 1), with this config's learning
     rate; env states, counters and key stay fresh. The moments come along (as RSL-RL's resume loads
     the optimizer) because a fresh Adam's first steps move every weight by the full rate whatever the
-    gradient: from a trained policy that first update had a KL of 12.5 and halved the reward per
-    step (docs/BENCHMARKS.md, "Starting from a trained run")."""
+    gradient: from a trained policy that first update had a KL of 12.5 and the reward per step fell
+    from 0.27 to 0.15 (docs/BENCHMARKS.md, "Starting from a trained run")."""
     if not src.is_dir():
         raise UserError(f"--init_from {src}: run directory not found")
     _, src_ppo, d = load_config(src)
@@ -257,7 +258,8 @@ def _init_from(ts: ppo.TrainState, src: pathlib.Path, env, ppo_cfg: PPOConfig, m
                         f"{dict(env.observation_size)}")
     restored, _ = Checkpointer(src, read_only=True).restore(ts, prefixes=(".params", ".normalizer", ".opt_state"))
     opt = restored.opt_state
-    hp = dict(opt.hyperparams, learning_rate=np.asarray(ppo_cfg.learning_rate, np.asarray(opt.hyperparams["learning_rate"]).dtype))
+    lr_dtype = np.asarray(opt.hyperparams["learning_rate"]).dtype
+    hp = dict(opt.hyperparams, learning_rate=np.asarray(ppo_cfg.learning_rate, lr_dtype))
     ts = ts.replace(params=jax.tree.map(np.asarray, restored.params), normalizer=restored.normalizer,
                     opt_state=opt._replace(hyperparams=hp))
     return ppo.place(ts, mesh)
