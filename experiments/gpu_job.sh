@@ -15,9 +15,10 @@
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
-#   GIN_PARAMS="K=V .." extra bindings of a fresh run (each becomes a --gin_param)
+#   GIN_PARAMS="K=V .." extra bindings of a fresh run (each becomes a --gin_param; no spaces inside one)
 #   RUN_NAME=<name>    the run's folder runs/<name> (default stage1); packed runs (RESUME, .carry) hold <name>/
-#   RESUME=<run.tgz>   continue this packed run (e.g. experiments/checkpoints/*.tgz) with --resume
+#   RESUME=<run.tgz>   continue this packed run (e.g. experiments/checkpoints/*.tgz) with --resume, as
+#                      runs/<RUN_NAME> whatever the packed folder's name
 #   INIT=<run.tgz>     a fresh run starts from this packed run's params, normalizer, Adam moments (--init_from; the
 #                      packed folder's name does not matter)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
@@ -64,13 +65,24 @@ if [ "${ABLATION:-0}" = 1 ]; then
 fi
 RN=${RUN_NAME:-stage1}; RUN=runs/$RN; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 for kv in ${GIN_PARAMS:-}; do ARGS="$ARGS --gin_param $kv"; done
-CARRY=.carry; ls .carry/$RN/run.tgz.* >/dev/null 2>&1 && CARRY=.carry/$RN
+# the carried run: .carry/<RUN_NAME>/, or the unnamed .carry/ only for a job without RUN_NAME
+CARRY=; if ls .carry/$RN/run.tgz.* >/dev/null 2>&1; then CARRY=.carry/$RN
+elif [ -z "${RUN_NAME:-}" ] && ls .carry/run.tgz.* >/dev/null 2>&1; then CARRY=.carry; fi
+unpack_run() {  # unpack a packed run (stdin, gzip tar holding one <dir>/config.json) as runs/$RN
+  local tmp=runs/unpack_$RN; rm -rf $tmp; mkdir -p $tmp; tar xz -C $tmp || return 1
+  local cfg; cfg=$(ls $tmp/*/config.json 2>/dev/null | head -1)
+  [ -n "$cfg" ] || { echo "$1 holds no <dir>/config.json"; return 1; }
+  rm -rf $RUN; mv "$(dirname "$cfg")" $RUN; rm -rf $tmp
+}
 if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the previous job's run
-elif ls $CARRY/run.tgz.* >/dev/null 2>&1; then mkdir -p runs; cat $CARRY/run.tgz.* | tar xz -C runs; ARGS=--resume
-elif [ -n "${RESUME:-}" ]; then mkdir -p runs; tar xzf "$RESUME" -C runs || exit 1; ARGS=--resume
+elif [ -n "$CARRY" ]; then cat $CARRY/run.tgz.* | unpack_run "$CARRY/run.tgz.*" || exit 1; ARGS=--resume
+elif [ -n "${RESUME:-}" ]; then unpack_run "RESUME=$RESUME" < "$RESUME" || exit 1; ARGS=--resume
 elif [ -n "${INIT:-}" ]; then
-  mkdir -p runs/init_$RN; tar xzf "$INIT" -C runs/init_$RN || exit 1
-  src=$(dirname $(ls runs/init_$RN/*/config.json | head -1)); ARGS="$ARGS --init_from $src"; fi
+  rm -rf runs/init_$RN; mkdir -p runs/init_$RN; tar xzf "$INIT" -C runs/init_$RN || exit 1
+  src=$(ls runs/init_$RN/*/config.json 2>/dev/null | head -1)
+  [ -n "$src" ] || { echo "INIT=$INIT holds no <dir>/config.json"; exit 1; }
+  ARGS="$ARGS --init_from $(dirname "$src")"; fi
+[ "$ARGS" = --resume ] && [ -n "${GIN_PARAMS:-}${GIN:-}" ] && echo "note: $RUN resumes with its saved config; GIN/GIN_PARAMS are ignored"
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
   stamp "train $ARGS"
   python3 -m p2p_mjx.cli train $ARGS ${NUM_UPDATES:+--num_updates $NUM_UPDATES} --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress 2>&1 | quiet | tail -5
@@ -93,7 +105,7 @@ if [ "${EVAL_N:-0}" != 0 ]; then
   python3 -m p2p_mjx.cli eval single --policy $OUT/policy.npz --out $OUT/eval_single --n $EVAL_N 2>&1 | quiet
 fi
 # the compiled programs, to carry into a later (fresh) machine of the same card as .jaxcache/ when small
-if [ -d .jaxcache ]; then
+if [ -d .jaxcache ] && [ "${NO_CACHE_TAR:-0}" != 1 ]; then
   kb=$(du -sk .jaxcache | cut -f1); echo "compilation cache: ${kb} kB"
   [ "$kb" -lt 14000 ] && tar czf $OUT/jaxcache.tgz .jaxcache
 fi

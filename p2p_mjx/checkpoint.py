@@ -170,6 +170,10 @@ class Checkpointer:
                 out.append(leaf)
                 continue
             got = saved.get(k)
+            # a per-step metric added since the save: recomputed every step, the template's value will do
+            if got is None and (".metrics[" in k or "['metrics'][" in k):
+                out.append(leaf)
+                continue
             if got is None or got.shape != want_shape or got.dtype != want_dtype:
                 found = "missing" if got is None else f"{got.dtype}{list(got.shape)}"
                 raise UserError(f"{self.dir / str(step)}: array {k} is {found}, this config expects "

@@ -108,7 +108,8 @@ def response(xi, err, mask=None) -> dict:
     at the start), and per axis the least-squares gain of achieved on commanded displacement,
     gain_k = sum(a_k xi_k) / sum(xi_k^2) with a = xi + e (1 = tracks, 0 = ignores the command,
     < 0 = moves the other way). xi, err (n, 3) = (x, y, heading) in the start frame; None where the
-    commands under mask have no extent."""
+    commands under mask have no extent. A pure turn adds its position drift to the error sum and
+    nothing to the distance, so turns pull `covered` down a little."""
     xi, err = np.asarray(xi, np.float64), np.asarray(err, np.float64)
     m = np.all(np.isfinite(err), axis=-1) if mask is None else (np.asarray(mask, bool) & np.all(np.isfinite(err), axis=-1))
     xi, a = xi[m], xi[m] + err[m]

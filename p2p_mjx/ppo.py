@@ -195,7 +195,7 @@ def event_means(m: dict, axis_name=None) -> dict:
     the rollout), the mean error and distance over them (NaN when none ended), and "move_end/progress"
     = 1 - sum(error) / sum(distance): the share of the commanded distance covered (0 for a robot that
     stands still; unlike the mean error it does not favour the short moves that end in short
-    episodes). `axis_name`: also sum over the devices of that shard_map axis."""
+    episodes; a pure turn adds its drift to the error and nothing to the distance). `axis_name`: also sum over the devices of that shard_map axis."""
     if "move_end/count" not in m:
         return {}
     total = (lambda x: jax.lax.psum(jnp.sum(x), axis_name)) if axis_name else jnp.sum

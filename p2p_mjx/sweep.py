@@ -197,9 +197,17 @@ def resume_args(run_dir) -> dict:
         raise UserError(f"{run_dir}: {SWEEP_JSON} lists no variants")
     cfgs = [load_config(v["dir"])[:2] for v in d["variants"]]
     return {"env_cfg": cfgs[0][0], "ppo_cfg": cfgs[0][1],
-            "weight_list": [v.get("weights") or e.rewards for v, (e, _) in zip(d["variants"], cfgs)],
+            "weight_list": [_with_new_terms(v.get("weights")) or e.rewards for v, (e, _) in zip(d["variants"], cfgs)],
             "seeds": [int(v["seed"]) for v in d["variants"]], "names": [v["name"] for v in d["variants"]],
             "diverged": [v.get("diverged_at") for v in d["variants"]], "num_updates": int(d["num_updates"])}
+
+
+def _with_new_terms(w: dict | None) -> dict | None:
+    """P2P reward weights saved before a term existed get that term at its default weight (0 for the
+    optional ones); other envs' weight dicts (names outside RewardWeights) are returned as saved."""
+    if not w or not set(w) <= set(_FIELDS):
+        return w
+    return {**RewardWeights().as_dict(), **w}
 
 
 def _restore_stacked(ts, variants, mesh):

@@ -130,8 +130,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
 
     resume: continue from run_dir's last checkpoint with run_dir's saved config (env_cfg/ppo_cfg
       must then be None). init_from: a finished run whose params, normalizer and Adam moments start
-      this one (this run's config and learning rate, fresh counters). num_updates: total updates to
-      reach (default PPOConfig.num_updates).
+      this one (this run's config and learning rate, a fresh update counter). num_updates: total
+      updates to reach (default PPOConfig.num_updates).
     env / weights: inject an env with P2PEnv's contract (tests) and reward weights (default: the env's).
     """
     run_dir = pathlib.Path(run_dir)
@@ -242,7 +242,8 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
 
 def _init_from(ts: ppo.TrainState, src: pathlib.Path, env, ppo_cfg: PPOConfig, mesh) -> ppo.TrainState:
     """Params, normalizer and Adam moments of run `src` (e.g. stage 1), with this config's learning
-    rate; env states, counters and key stay fresh. The moments come along (as RSL-RL's resume loads
+    rate; env states, the update counter and key stay fresh (Adam's own step count comes along with
+    its moments, for its bias correction). The moments come along (as RSL-RL's resume loads
     the optimizer) because a fresh Adam's first steps move every weight by the full rate whatever the
     gradient: from a trained policy that first update had a KL of 12.5 and the reward per step fell
     from 0.27 to 0.15 (docs/BENCHMARKS.md, "Starting from a trained run")."""

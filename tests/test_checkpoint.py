@@ -174,3 +174,19 @@ def test_cli_gin_params_several_per_flag_or_repeated():
                  ["eval", "single", "--out", "o"]):
         args = cli.build_parser(head[0]).parse_args(head + argv)
         assert args.gin == ["a.gin", "b.gin"] and args.gin_param == ["A=1", "B=2", "C=3"], head
+
+
+def test_restore_takes_a_metric_added_since_the_save_from_the_template():
+    """Checkpoints saved before a per-step metric existed still resume (the metric is recomputed every
+    step); any other missing array is an error naming it."""
+    run = tmpdir("metric_added")
+    old = {"params": np.arange(3.0, dtype=np.float32), "env_state": {"metrics": {"a": np.ones(2, np.float32)}}}
+    Checkpointer(run).save(1, old, {})
+    new = {"params": np.zeros(3, np.float32),
+           "env_state": {"metrics": {"a": np.zeros(2, np.float32), "b": np.full(2, 7.0, np.float32)}}}
+    got, _ = Checkpointer(run, read_only=True).restore(new)
+    np.testing.assert_array_equal(got["params"], [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(got["env_state"]["metrics"]["a"], [1.0, 1.0])  # from the checkpoint
+    np.testing.assert_array_equal(got["env_state"]["metrics"]["b"], [7.0, 7.0])  # from the template
+    with pytest.raises(UserError, match=r"\['extra'\] is missing"):
+        Checkpointer(run, read_only=True).restore({**new, "extra": np.zeros(1, np.float32)})

@@ -38,9 +38,53 @@ def test_pair_splits_its_specs(tmp_path):
     assert [got_a[0], got_a[1], got_a[2].split(), got_a[3], got_a[4]] == ["a", "cfg/a.gin", ["X.y=1"], "", "ck/a.tgz"]
     assert [got_b[0], got_b[1], got_b[2].split(), got_b[3], got_b[4]] == ["b", "cfg/b.gin", ["X.y=2", "Z.w=3"], "ck/a.tgz", ""]
     assert got_a[5] == str(out / "a") and got_b[5] == str(out / "b") and got_a[6] == got_b[6] == "1"
+    # a malformed spec stops the pair before either job starts
+    r = subprocess.run(["bash", "experiments/gpu_pair.sh"], cwd=tmp_path, env={**env, "OUT": str(tmp_path / "o2"),
+                       "PAIR_B": "onlyname"}, capture_output=True, text=True)
+    assert r.returncode == 1 and "expected" in r.stdout and not (tmp_path / "o2" / "a.log").exists()
 
 
 @pytest.mark.parametrize("script", sorted(EXPERIMENTS.glob("*.py")), ids=lambda p: p.name)
 def test_python_script_compiles_and_has_help(script):
     r = subprocess.run(["python3", str(script), "--help"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "usage" in r.stdout, r.stderr
+
+
+def _pack(path, folder: str | None):
+    """A gzip tar holding <folder>/config.json (or a bare config.json when folder is None)."""
+    import tarfile
+    src = path.parent / f"src_{path.stem}"
+    d = src / folder if folder else src
+    d.mkdir(parents=True)
+    (d / "config.json").write_text("{}")
+    with tarfile.open(path, "w:gz") as t:
+        t.add(d if folder else d / "config.json", arcname=folder or "config.json")
+    return path
+
+
+def _job(cwd, **env):
+    """gpu_job.sh with no training (TRAIN_MIN=0): only its run-finding shell runs."""
+    base = {"PATH": "/usr/bin:/bin", "OUT": str(cwd / "out"), "SKIP_INSTALL": "1", "TRAIN_MIN": "0"}
+    (cwd / "out").mkdir(exist_ok=True)
+    return subprocess.run(["bash", str(EXPERIMENTS / "gpu_job.sh")], cwd=cwd, env={**base, **env},
+                          capture_output=True, text=True)
+
+
+def test_job_unpacks_resume_and_init_archives_under_its_run_name(tmp_path):
+    r = _job(tmp_path, RUN_NAME="mine", RESUME=str(_pack(tmp_path / "a.tgz", "other")))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "runs/mine/config.json").is_file() and not (tmp_path / "runs/other").exists()
+    r = _job(tmp_path, RUN_NAME="two", INIT=str(_pack(tmp_path / "bare.tgz", None)))
+    assert r.returncode == 1 and "holds no <dir>/config.json" in r.stdout
+    r = _job(tmp_path, RUN_NAME="three", RESUME=str(tmp_path / "bare.tgz"))
+    assert r.returncode == 1 and "holds no <dir>/config.json" in r.stdout and not (tmp_path / "runs/three").exists()
+
+
+def test_unnamed_carry_is_only_for_a_job_without_run_name(tmp_path):
+    carry = tmp_path / ".carry"
+    carry.mkdir()
+    (carry / "run.tgz.aa").write_bytes(_pack(tmp_path / "c.tgz", "stage1").read_bytes())
+    assert _job(tmp_path, RUN_NAME="named").returncode == 0
+    assert not (tmp_path / "runs/named").exists()  # a named job does not take the unnamed carry
+    assert _job(tmp_path).returncode == 0
+    assert (tmp_path / "runs/stage1/config.json").is_file()

@@ -217,3 +217,17 @@ def test_sweep_cli_drop_variants():
         variants(base, ["stop=1"], "product", None, 0, drop="stop")
     with pytest.raises(ConfigError, match="not a RewardWeights field"):
         variants(base, [], "product", None, 0, drop="stopp")
+
+
+def test_resume_args_fill_terms_added_since_the_sweep_started(tmp_path):
+    """A sweep.json written before the optional reward terms existed resumes with them at weight 0."""
+    import json
+    from p2p_mjx.checkpoint import save_config
+    from p2p_mjx.config import EnvConfig, PPOConfig, RewardWeights
+    old = {k: v for k, v in RewardWeights(stop=0.0).as_dict().items() if k not in ("velocity_coarse", "position_coarse")}
+    (tmp_path / "v0").mkdir()
+    save_config(tmp_path / "v0", EnvConfig(), PPOConfig())
+    (tmp_path / "sweep.json").write_text(json.dumps({"num_updates": 3, "variants": [
+        {"name": "v0", "dir": "v0", "seed": 0, "weights": old}]}))
+    w = sweep.resume_args(tmp_path)["weight_list"][0]
+    assert w == {**old, "velocity_coarse": 0.0, "position_coarse": 0.0} and w["stop"] == 0.0
