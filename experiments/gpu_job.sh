@@ -104,9 +104,6 @@ if [ "${EVAL_N:-0}" != 0 ]; then
   stamp "eval single"
   python3 -m p2p_mjx.cli eval single --policy $OUT/policy.npz --out $OUT/eval_single --n $EVAL_N 2>&1 | quiet
 fi
-# the compiled programs, to carry into a later (fresh) machine of the same card as .jaxcache/ when small
-if [ -d .jaxcache ] && [ "${NO_CACHE_TAR:-0}" != 1 ]; then
-  kb=$(du -sk .jaxcache | cut -f1); echo "compilation cache: ${kb} kB"
-  [ "$kb" -lt 14000 ] && tar czf $OUT/jaxcache.tgz .jaxcache
-fi
+# the compiled programs, to carry into a later (fresh) machine of the same card (gpu_pair.sh packs them once)
+[ "${NO_CACHE_TAR:-0}" = 1 ] || bash "$(dirname "$0")/pack_jaxcache.sh" $OUT
 stamp "done"; ls -la $OUT

@@ -27,7 +27,4 @@ for spec in "$PAIR_A" "$PAIR_B"; do
 done
 wait
 tail -n 25 $O/*.log
-if [ -d .jaxcache ]; then
-  kb=$(du -sk .jaxcache | cut -f1); echo "compilation cache: ${kb} kB"
-  [ "$kb" -lt 14000 ] && tar czf $O/jaxcache.tgz .jaxcache
-fi
+bash "$(dirname "$0")/pack_jaxcache.sh" $O

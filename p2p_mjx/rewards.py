@@ -90,11 +90,21 @@ def _moving(c):
     return 1.0 - c.standing
 
 
+def _lag(c):
+    """e = |p_hat - p|: how far the robot trails the moving target (position terms)."""
+    return _n(c.p_hat - c.p)
+
+
+def _velocity_mismatch(c):
+    """m = mean over the 3-step history of |v_des,xy - v_xy| (velocity terms)."""
+    return jnp.mean(jnp.linalg.norm(c.vdes_hist - c.vmeas_hist, axis=-1))
+
+
 @term
 def position(c):
     """Tracking of the moving target p_hat. REFERENCE.md's position reward is this + `position_log`
     (same weight by default); the log term has its own weight so it can be ablated alone."""
-    e = _n(c.p_hat - c.p)
+    e = _lag(c)
     return (jnp.exp(-10 * e) - 0.5 * e) * _moving(c)
 
 
@@ -108,7 +118,7 @@ def position_log(c):
 
 @term
 def velocity(c):
-    m = jnp.mean(jnp.linalg.norm(c.vdes_hist - c.vmeas_hist, axis=-1))
+    m = _velocity_mismatch(c)
     return jnp.exp(-20 * m) - 0.7 * m
 
 
@@ -117,15 +127,14 @@ def velocity_coarse(c):
     """Not in the paper (weight 0 by default): a broad kernel exp(-2 m) over velocity's m, so that a
     robot far from the desired velocity (stepping in place: m ~ 0.3-0.6 m/s) still feels a gradient
     where the paper's exp(-20 m) is flat; the optimum (m = 0) is the same."""
-    m = jnp.mean(jnp.linalg.norm(c.vdes_hist - c.vmeas_hist, axis=-1))
-    return jnp.exp(-2 * m)
+    return jnp.exp(-2 * _velocity_mismatch(c))
 
 
 @term
 def position_coarse(c):
     """Not in the paper (weight 0 by default): exp(-2 e), e = |p_hat - p|, the broad counterpart of
     position's exp(-10 e) for lags of 0.3-1 m; 0 while standing."""
-    return jnp.exp(-2 * _n(c.p_hat - c.p)) * _moving(c)
+    return jnp.exp(-2 * _lag(c)) * _moving(c)
 
 
 @term

@@ -11,7 +11,7 @@ SCRIPTS = sorted(EXPERIMENTS.glob("*.sh"))
 
 
 def test_there_are_scripts():
-    assert {"gpu_job.sh", "gpu_pair.sh"} <= {p.name for p in SCRIPTS}
+    assert {"gpu_job.sh", "gpu_pair.sh", "pack_jaxcache.sh"} <= {p.name for p in SCRIPTS}
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
@@ -25,7 +25,8 @@ def test_pair_splits_its_specs(tmp_path):
     prints what it got)."""
     exp = tmp_path / "experiments"
     exp.mkdir()
-    (exp / "gpu_pair.sh").write_text((EXPERIMENTS / "gpu_pair.sh").read_text())
+    for name in ("gpu_pair.sh", "pack_jaxcache.sh"):
+        (exp / name).write_text((EXPERIMENTS / name).read_text())
     (exp / "gpu_job.sh").write_text('echo "$RUN_NAME|$GIN|$GIN_PARAMS|$INIT|$RESUME|$OUT|$SKIP_INSTALL"\n')
     out = tmp_path / "out"
     env = {"PATH": "/usr/bin:/bin", "OUT": str(out), "SKIP_INSTALL": "1",
