@@ -125,15 +125,16 @@ def velocity(c):
 @term
 def velocity_coarse(c):
     """Not in the paper (weight 0 by default): a broad kernel exp(-2 m) over velocity's m, so that a
-    robot far from the desired velocity (stepping in place: m ~ 0.3-0.6 m/s) still feels a gradient
-    where the paper's exp(-20 m) is flat; the optimum (m = 0) is the same."""
+    robot far from the desired velocity (one stepping in place through a 0.22 m/s command with the
+    measured 0.1 m/s sway has m ~ 0.25, docs/METHOD.md) still feels a gradient where the paper's
+    exp(-20 m) is flat; the optimum (m = 0) is the same."""
     return jnp.exp(-2 * _velocity_mismatch(c))
 
 
 @term
 def position_coarse(c):
     """Not in the paper (weight 0 by default): exp(-2 e), e = |p_hat - p|, the broad counterpart of
-    position's exp(-10 e) for lags of 0.3-1 m; 0 while standing."""
+    position's exp(-10 e) for lags of tenths of a metre and more; 0 while standing."""
     return jnp.exp(-2 * _lag(c)) * _moving(c)
 
 
