@@ -125,7 +125,7 @@ def initial_command(key, xy, yaw, cfg: CommandConfig, script_len: int = 1) -> Co
         xi0=xi0, xi1=xi1, T0=T0, T1=T1, k_timer=jnp.int32(0), k_move=jnp.int32(0),
         start_xy=xy, start_yaw=yaw, first_leg=xi0[1] <= cfg.first_leg_threshold, v_f=z2, w_f=jnp.float32(0.0),
         vdes_hist=jnp.zeros((3, 2)), vmeas_hist=jnp.zeros((3, 2)),
-        script_xi=jnp.zeros((script_len, 3)), script_T=jnp.full((script_len,), cfg.gait_period),
+        script_xi=jnp.zeros((script_len, 3)), script_T=jnp.full((script_len,), cfg.gait_period, jnp.float32),
         script_idx=jnp.int32(0), scripted=jnp.bool_(False))
 
 

@@ -18,6 +18,7 @@ end when a stand follows), steps taken vs the minimum, time to settle, SPARC smo
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -160,7 +161,15 @@ class Rollout:
 _ROLLOUTS: dict = {}
 
 
+def protocol_config(env_cfg: EnvConfig) -> EnvConfig:
+    """env_cfg with the default episode length: the protocols never auto-reset and read `fell`, not the
+    truncation flag (the episode length's only use), so configs that differ only in it (smoke.gin's 2 s
+    episodes) share one compiled rollout."""
+    return dataclasses.replace(env_cfg, episode_length_s=EnvConfig.episode_length_s)
+
+
 def get_rollout(env_cfg: EnvConfig, batch: int, pol: NumpyPolicy) -> Rollout:
+    env_cfg = protocol_config(env_cfg)
     key = (env_cfg, batch, pol.action_size, pol.distribution == "tanh_normal")
     if key not in _ROLLOUTS:
         _ROLLOUTS[key] = Rollout(env_cfg, batch, pol.action_size, pol.distribution == "tanh_normal")

@@ -148,7 +148,7 @@ def test_actor_observation_matches_mjx_env(env_det):
     state = c.reset(c.keys(3))
     k = state.cmd.xi0.shape[0]
     # a short first standing period (0.1 s), then one scripted command (as set_script), then standing
-    cmd = state.cmd.replace(T0=jnp.full((k,), 0.1), scripted=jnp.ones((k,), bool),
+    cmd = state.cmd.replace(T0=jnp.full((k,), 0.1, jnp.float32), scripted=jnp.ones((k,), bool),
                             script_xi=jnp.asarray(np.resize(xi, (k, 1, 3))), script_T=jnp.asarray(np.resize(T, (k, 1))),
                             script_idx=jnp.ones((k,), jnp.int32), xi1=jnp.asarray(np.resize(xi, (k, 3))),
                             T1=jnp.asarray(np.resize(T, (k,))))

@@ -11,8 +11,9 @@ from conftest import N_ROBOTS
 
 
 def _sig(tree):
+    """Structure, shapes, dtypes and weak types: what jit keys its compiled programs on."""
     leaves, treedef = jax.tree.flatten(tree)
-    return treedef, [(x.shape, x.dtype) for x in leaves]
+    return treedef, [(x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves]
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +59,16 @@ def test_reset_step_autoreset_same_structure(env_default, rollout):
     assert r[1] == s[1]
     a = env_default.auto_reset(rollout["stepped"])
     assert _sig(a) == s
+
+
+def test_reset_state_has_no_weak_types_and_scripts_keep_the_signature(env_det):
+    """A weak-typed leaf in the reset state (script_T from a Python float, as before) becomes strong once
+    set_script or a test writes a float32 there, and every such state recompiled the ~30 s step."""
+    ce = env_det
+    st = ce.reset(ce.keys(4))
+    assert not [x for x in jax.tree.leaves(st) if getattr(x, "weak_type", False)]
+    one = ce.env.set_script(jax.tree.map(lambda x: x[0], st), [[0.4, -0.1, 0.2]], [1.8])
+    assert _sig(jax.tree.map(lambda x: jax.numpy.stack([x] * N_ROBOTS), one)) == _sig(st)
 
 
 def test_no_recompilation_and_weights_are_traced(env_default, rollout):

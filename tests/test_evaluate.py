@@ -29,7 +29,9 @@ SWEEP = ["--push", "0.0", "1.0", "--friction", "0.3", "--payload", "10", "--gain
 
 @pytest.fixture(scope="module")
 def policy():
-    return write_stand_in_npz(tmpdir("evalpol") / "stand_in.npz", scale=0.02)
+    # smoke.gin's actor size, 4 robots, one 0.9 s group: the compiled rollout that
+    # notebooks/reward_ablation.ipynb's tiny evaluation of a smoke sweep reuses (tests/test_notebooks.py)
+    return write_stand_in_npz(tmpdir("evalpol") / "stand_in.npz", scale=0.02, hidden=(32, 32))
 
 
 @pytest.fixture(scope="module")
@@ -323,6 +325,15 @@ def test_bad_policies(tmp_path, capsys):
     assert len(err) == 1 and "trained with gait_prior_amp 0.0, the given EnvConfig has 0.25" in err[0], err
     assert cli.main(["eval", "results", "--from", str(tmp_path)]) == 2
     assert "not the output folder of `p2p-mjx eval all`" in capsys.readouterr().err
+
+
+def test_rollout_is_shared_by_configs_that_differ_only_in_episode_length(policy):
+    from p2p_mjx import evaluate
+    from p2p_mjx.policy_np import NumpyPolicy
+    pol = NumpyPolicy.load(policy)
+    r = evaluate.get_rollout(EnvConfig(episode_length_s=2.0), 4, pol)  # smoke.gin's episodes
+    assert r is evaluate.get_rollout(CFG, 4, pol) and r.env.cfg == CFG
+    assert evaluate.get_rollout(EnvConfig(gait_prior_amp=0.25), 4, pol) is not r
 
 
 def test_single_p2p_keeps_its_earlier_api(policy, all_out, tmp_path):

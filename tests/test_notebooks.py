@@ -1,7 +1,8 @@
 """The notebooks run top to bottom on CPU at their tiny size (nbclient), and are stored without outputs.
 
 The kernels share the tests' persistent compilation cache (.jax_cache): the ablation notebook's
-vmapped smoke step is the one tests/test_sweep.py compiles (K = 2, smoke.gin)."""
+vmapped smoke step is the one tests/test_sweep.py compiles (K = 2, smoke.gin), and its evaluation the
+rollout tests/test_evaluate.py compiles (4 robots, a 32 x 32 actor; episode length is not part of it)."""
 from __future__ import annotations
 
 import pathlib

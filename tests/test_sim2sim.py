@@ -57,14 +57,14 @@ def test_script_files(tmp_path):
 
 
 # ------------------------------------------------------------------------------ policy files
-def write_stand_in_npz(path, scale=0.0, **override):
+def write_stand_in_npz(path, scale=0.0, hidden=(512, 256, 128), **override):
     """An .npz in the exporter's format (p2p_mjx/export.py keys) holding a StandInPolicy's weights."""
     from p2p_mjx import observations
     from p2p_mjx.config import EnvConfig, to_dict
     from p2p_mjx.policy_np import FORMAT_VERSION
     from p2p_mjx.robot import ROBOT_NAME, robot_spec
     spec, cfg, lay = robot_spec(), EnvConfig(), observations.ACTOR_LAYOUT
-    pol = StandInPolicy(scale=1.0)
+    pol = StandInPolicy(hidden=hidden, scale=1.0)
     a = {"format_version": np.int64(FORMAT_VERSION), "robot_name": np.str_(ROBOT_NAME),
          "joint_names": np.asarray(spec.joint_names, dtype=np.str_), "default_qpos": spec.default_qpos,
          "action_scale": np.float64(cfg.action_scale), "action_clip": np.float64(cfg.action_clip),
