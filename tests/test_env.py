@@ -62,8 +62,9 @@ def test_reset_step_autoreset_same_structure(env_default, rollout):
 
 
 def test_reset_state_has_no_weak_types_and_scripts_keep_the_signature(env_det):
-    """A weak-typed leaf in the reset state (script_T from a Python float, as before) becomes strong once
-    set_script or a test writes a float32 there, and every such state recompiled the ~30 s step."""
+    """No weak-typed leaf after reset: script_T used to be weak-typed (filled from a Python float), so a
+    state whose script was set (set_script, evaluators, tests) had another signature and recompiled
+    the ~30 s env step."""
     ce = env_det
     st = ce.reset(ce.keys(4))
     assert not [x for x in jax.tree.leaves(st) if getattr(x, "weak_type", False)]
