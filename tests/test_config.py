@@ -25,16 +25,18 @@ def test_gin_files_load(name):
     if name == "smoke":
         assert ppo.num_envs == 16 and env.episode_length_s == 2.0 and env.episode_steps == 200
     w = env.rewards
-    if name in ("fast_prior", "fast_reflike_prior", "fast_coarse"):
+    coarse = name.startswith("fast_coarse")
+    if name in ("fast_prior", "fast_reflike_prior") or coarse:
         assert env.gait_prior_amp == 0.25 and env.commands.reset_moving and ppo.num_envs == 8192
     else:
         assert env.gait_prior_amp == 0.0  # the published method everywhere else
-    if name in ("fast_reflike", "fast_reflike_prior", "fast_coarse"):
+    if name in ("fast_reflike", "fast_reflike_prior") or coarse:
         assert env.pd_target_lowpass == 0.0 and ppo.init_action_std == 1.0 and not ppo.normalize_observations
-    if name == "fast_coarse":
+    if coarse:
         assert (w.velocity_coarse, w.position_coarse) == (6.0, 4.0) and w.velocity == 6.0
     else:
         assert w.velocity_coarse == 0.0 and w.position_coarse == 0.0  # not in the paper: off
+    assert w.swing_vxy == (0.0 if name == "fast_coarse_free_swing" else 1.5)
 
 
 def test_stage1_equals_defaults():
