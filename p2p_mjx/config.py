@@ -261,6 +261,11 @@ class PPOConfig(_Validated):
     # so it continues the run without being bit-identical to an uninterrupted one
     checkpoint_env_state: bool = True
     log_every: int = 10
+    # True: robots start at a random policy step of their first episode (RSL-RL's init_at_random_ep_len)
+    # with a standing first period of random length, so their time-outs and gait clocks are spread out
+    # instead of in phase across the batch (P2PEnv.random_episode_start; docs/METHOD.md, "Learning").
+    # False keeps the runs recorded so far reproducible.
+    random_episode_start: bool = False
 
     def validate(self):
         if self.num_envs <= 0 or self.unroll_length <= 0 or self.num_minibatches <= 0:

@@ -157,6 +157,21 @@ class P2PEnv:
         kept = state.replace(key=k_keep)
         return jax.tree.map(lambda a, b: jnp.where(state.done > 0, a, b), fresh, kept)
 
+    def random_episode_start(self, state: State, key) -> State:
+        """A reset state desynchronized from its batch (PPOConfig.random_episode_start): it counts as
+        already U{0..episode_steps-1} policy steps into its episode (times out that much earlier) and
+        its first period is a standing one of U{1..steps per gait period} steps. Command periods last
+        multiples of the gait period, so robots reset together keep their gait clocks in phase until
+        they fall; a 20-step update would then see every robot at the same gait phase. (The state's
+        observation still shows the reset's command for that first step; the next one is current.)"""
+        k_steps, k_stand = jax.random.split(key)
+        steps = jax.random.randint(k_steps, (), 0, self.cfg.episode_steps, dtype=state.info["steps"].dtype)
+        n_gait = max(int(round(self.cfg.commands.gait_period / self.dt)), 1)
+        n = jax.random.randint(k_stand, (), 1, n_gait + 1)
+        cmd = state.cmd.replace(xi0=jnp.zeros_like(state.cmd.xi0), T0=n.astype(state.cmd.T0.dtype) * self.dt,
+                                k_timer=jnp.zeros_like(state.cmd.k_timer), k_move=jnp.zeros_like(state.cmd.k_move))
+        return state.replace(cmd=cmd, info={**state.info, "steps": steps})
+
     # ------------------------------------------------------------------------------------ step
     def step(self, state: State, action: jax.Array, weights: dict) -> State:
         return self.step_with_context(state, action, weights)[0]

@@ -156,9 +156,12 @@ def init_train_state(env, cfg: PPOConfig, mesh: Mesh, key=None) -> TrainState:
     robots = NamedSharding(mesh, P(AXIS))
 
     def reset_all(keys):  # each device resets only its own robots; two distinct zero buffers (donated)
-        return jax.vmap(env.reset)(keys), jnp.zeros(keys.shape[0]), jnp.zeros(keys.shape[0])
+        s = jax.vmap(env.reset)(keys)
+        if cfg.random_episode_start:
+            s = jax.vmap(env.random_episode_start)(s, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
+        return s, jnp.zeros(keys.shape[0]), jnp.zeros(keys.shape[0])
 
-    reset = _cached(env, ("reset", mesh), lambda: jax.jit(reset_all, out_shardings=robots))
+    reset = _cached(env, ("reset", mesh, cfg.random_episode_start), lambda: jax.jit(reset_all, out_shardings=robots))
     # host keys: the same input on every process of a multi-process run (the jit's replicated input)
     env_state, ep_return, ep_length = reset(np.asarray(jax.random.split(k_env, cfg.num_envs)))
     ts = TrainState(params=params, opt_state=make_optimizer(cfg).init(params), normalizer=normalizer,

@@ -110,3 +110,20 @@ def test_time_out_sets_truncation(env_det):
     st = ce.auto_reset(st)  # a fresh episode where done
     np.testing.assert_array_equal(st.info["steps"], 0)
     np.testing.assert_allclose(st.data.qpos[:, 2], 1.11 + 0.04, atol=1e-6)  # reset 0.04 m above nominal
+
+
+def test_random_episode_start_shortens_only_the_first_episode(env_det):
+    ce = env_det  # 5 policy steps per episode
+    st = ce.reset(ce.keys(3))
+    late = jax.vmap(ce.env.random_episode_start)(st, ce.keys(4))
+    steps = np.asarray(late.info["steps"])
+    assert steps.dtype == np.int32 and steps.min() >= 0 and steps.max() <= 4 and len(set(steps)) > 1
+    # a standing first period of 1..90 policy steps (one 0.9 s gait period), so gait clocks desync
+    np.testing.assert_array_equal(late.cmd.xi0, 0.0)
+    T0 = np.asarray(late.cmd.T0)
+    assert T0.min() >= 0.01 - 1e-6 and T0.max() <= 0.9 + 1e-6 and len(set(np.round(T0 / 0.01))) > 1
+    np.testing.assert_allclose(T0 / 0.01, np.round(T0 / 0.01), atol=1e-4)
+    np.testing.assert_array_equal(late.data.qpos, st.data.qpos)  # the robot itself is as reset
+    nxt = ce.step(late, ce.zeros(), ce.weights)  # the compiled step: same signature
+    np.testing.assert_array_equal(nxt.done, (steps == 4).astype(np.float32))  # 5th step -> time-out
+    np.testing.assert_array_equal(ce.auto_reset(nxt).info["steps"], np.where(steps == 4, 0, steps + 1))

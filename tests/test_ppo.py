@@ -1,6 +1,7 @@
 """PPO loop: the adaptive-KL rule, init std, no recompiles, NaN guard, multi-device, learning."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -37,6 +38,16 @@ def test_initial_action_std_is_the_configs():
             {k: jnp.zeros(n) for k, n in env.observation_size.items()}), p,
             {"state": jnp.ones((3, env.observation_size["state"]))})
         np.testing.assert_allclose(nets.parametric_action_distribution.create_dist((loc, scale)).scale, std, rtol=1e-6)
+
+
+def test_random_episode_start_spreads_the_first_time_outs():
+    env, mesh = toy_env(), ppo.make_mesh()  # toy episodes: 50 steps
+    ts0 = ppo.init_train_state(env, TOY_CFG, mesh)
+    ts1 = ppo.init_train_state(env, dataclasses.replace(TOY_CFG, random_episode_start=True), mesh)
+    np.testing.assert_array_equal(ts0.env_state.t, 0)
+    t = np.asarray(ts1.env_state.t)
+    assert t.min() >= 0 and t.max() < 50 and len(set(t)) > 16  # 32 robots spread over the episode
+    np.testing.assert_array_equal(ts1.env_state.pos, ts0.env_state.pos)  # the same robots otherwise
 
 
 @pytest.fixture(scope="module")

@@ -73,6 +73,9 @@ class ToyEnv:
                          reward=sum(weighted.values()), done=done, metrics=metrics,
                          info={"truncation": jnp.float32(timeout & ~fell)})
 
+    def random_episode_start(self, s: ToyState, key):
+        return s.replace(t=jax.random.randint(key, (), 0, self.episode_steps, dtype=s.t.dtype))
+
     def auto_reset(self, s: ToyState):
         fresh = self.reset(jax.random.fold_in(s.key, 1))
         return jax.tree.map(lambda a, b: jnp.where(s.done > 0, a, b), fresh, s)
