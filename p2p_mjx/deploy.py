@@ -307,11 +307,13 @@ class P2PController:
         tau -= self.kd * dq
         return np.minimum(np.maximum(tau, self._neg_effort, out=tau), self.effort, out=tau)
 
-    def tick(self, sensors) -> np.ndarray:
-        """One control tick: the policy on every `decimation`-th tick, PD always. Returns torques (12,)."""
+    def tick(self, sensors, policy_sensors=None) -> np.ndarray:
+        """One control tick: the policy on every `decimation`-th tick, PD always. Returns torques (12,).
+        `policy_sensors` (default: `sensors`): older readings for the policy's observation, to model a
+        latency of the observation path while the 1 kHz PD acts on the newest encoders."""
         s = as_sensors(sensors)
         if self.ticks % self.decimation == 0:
-            self.policy_step(s)
+            self.policy_step(s if policy_sensors is None else as_sensors(policy_sensors))
         self.ticks += 1
         self.last_torque = self.pd(np.asarray(s.q, np.float64), np.asarray(s.dq, np.float64))
         return self.last_torque

@@ -45,7 +45,8 @@ def add_arguments(p):
     p.add_argument("--hw-groups", type=int, default=10, help="hardware: command groups")
     p.add_argument("--hw-durations", type=float, nargs="+", default=[1.8, 3.6], help="hardware: durations")
     p.add_argument("--hw-reps", type=int, default=1, help="hardware: repeats per group and duration")
-    p.add_argument("--delay-ms", type=int, default=10, help="hardware: sensor-to-controller delay, ms")
+    p.add_argument("--delay-ms", type=int, default=10,
+                   help="hardware: latency of the policy's observations, ms (the PD reads the newest encoders)")
     p.add_argument("--noise-level", type=float, default=None, help="hardware: sensor noise level (default: training's)")
     p.add_argument("--workers", type=int, default=None, help="hardware: CPU processes (default: os.cpu_count())")
     p.add_argument("--robust-duration", type=float, default=1.8, help="robustness: move duration, s")

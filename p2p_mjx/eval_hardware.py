@@ -1,5 +1,5 @@
 """Hardware-style protocol (Table III): CPU MuJoCo at 1 kHz through the deploy controller
-(p2p_mjx.sim2sim.run_sim2sim), sensor noise and a sensor-to-controller delay on. No JAX.
+(p2p_mjx.sim2sim.run_sim2sim), sensor noise and an observation latency on. No JAX.
 
 Command groups: `groups` velocity vectors v_g drawn uniformly in the training velocity ranges
 (seeded); group g at duration T commands the displacement v_g x T. Each (group, duration, repeat)

@@ -3,8 +3,9 @@
 The simulator runs at 1 ms (a copy of the training model with opt.timestep = 0.001, everything else
 as in robot_xml) and hands the P2PController (p2p_mjx.deploy) sensors only: joint encoders, IMU
 orientation and gyro (read from qpos/qvel; the imu site sits at the base origin, unrotated), with
-optional Gaussian noise and a sensor-to-controller delay. Ground truth (base pose, contacts) is read
-only here, by the evaluator, to score each command.
+optional Gaussian noise and a latency of the policy's observations (the 1 kHz PD reads the newest
+encoders, as a motor driver's loop would). Ground truth (base pose, contacts) is read only here, by
+the evaluator, to score each command.
 
 Command script (JSON, or YAML when PyYAML is installed):
 
@@ -181,7 +182,8 @@ class SimOptions:
 class SensorModel:
     """Encoders and IMU from the simulator state, with the training observation noise (std = scale x
     level, in physical units: q 0.03 rad, dq 0.01/0.05 rad/s, gyro 0.03/0.2 rad/s, x3 on the ankles,
-    roll/pitch 0.015 rad as a small tilt of the IMU quaternion) and a delay of whole ticks."""
+    roll/pitch 0.015 rad as a small tilt of the IMU quaternion) and a delay of whole ticks.
+    `read` gives the delayed readings; `read_pair` the newest (for the PD) and the delayed (policy)."""
 
     def __init__(self, noise_cfg: NoiseConfig, enabled: bool, level: float | None, delay: int, seed: int):
         spec = robot_spec()
@@ -197,8 +199,13 @@ class SensorModel:
         self.delay = int(delay)
 
     def read(self, d: mujoco.MjData) -> Sensors:
+        return self.read_pair(d)[1]
+
+    def read_pair(self, d: mujoco.MjData) -> tuple[Sensors, Sensors]:
+        """(newest, `delay` ticks older) readings, the same noisy sample buffered."""
         if not self.enabled and self.delay <= 0:  # the controller does not keep the arrays: views do
-            return Sensors(d.qpos[7:], d.qvel[6:], d.qpos[3:7], d.qvel[3:6])
+            s = Sensors(d.qpos[7:], d.qvel[6:], d.qpos[3:7], d.qvel[3:6])
+            return s, s
         q, dq = d.qpos[7:].copy(), d.qvel[6:].copy()
         quat, w = d.qpos[3:7].copy(), d.qvel[3:6].copy()
         if self.enabled:
@@ -214,11 +221,11 @@ class SensorModel:
             quat = out
         s = Sensors(q, dq, quat, w)
         if self.delay <= 0:
-            return s
+            return s, s
         self.buf.append(s)
         if len(self.buf) > self.delay + 1:
             self.buf.pop(0)
-        return self.buf[0]
+        return s, self.buf[0]
 
 
 class GroundTruth:
@@ -332,7 +339,8 @@ def run_sim2sim(policy, script: CommandScript, cfg: EnvConfig = EnvConfig(), opt
         if policy_tick:  # shifts happen only here; 10 ms is ample for unwrapping the yaw
             gt.update_yaw(d)
             shifts_before = ctrl.clock.shifts
-        tau = ctrl.tick(sensors.read(d))
+        newest, seen = sensors.read_pair(d)  # the PD acts on the newest encoders, the policy on `seen`
+        tau = ctrl.tick(newest, policy_sensors=seen)
         if policy_tick and ctrl.clock.shifts != shifts_before:  # a new period starts at this state
             pose = _pose(d, gt)
             if 0 <= cur < n_cmd:
@@ -531,7 +539,8 @@ def add_arguments(p):
     p.add_argument("--out", default="runs/sim2sim", help="output folder for sim2sim.json / .png / .mp4")
     p.add_argument("--noise", action="store_true", help="add the training observation noise to the sensors")
     p.add_argument("--noise-level", type=float, default=None, help="noise level (default: NoiseConfig.level)")
-    p.add_argument("--delay-ms", type=int, default=0, help="sensor-to-controller delay, ms (whole 1 kHz ticks)")
+    p.add_argument("--delay-ms", type=int, default=0,
+                   help="latency of the policy's observations, ms (whole 1 kHz ticks); the PD reads the newest encoders")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--video", action="store_true", help="also write sim2sim.mp4 (needs an offscreen GL context)")
     p.add_argument("--no-plot", action="store_true")
