@@ -182,8 +182,7 @@ class SimOptions:
 class SensorModel:
     """Encoders and IMU from the simulator state, with the training observation noise (std = scale x
     level, in physical units: q 0.03 rad, dq 0.01/0.05 rad/s, gyro 0.03/0.2 rad/s, x3 on the ankles,
-    roll/pitch 0.015 rad as a small tilt of the IMU quaternion) and a delay of whole ticks.
-    `read` gives the delayed readings; `read_pair` the newest (for the PD) and the delayed (policy)."""
+    roll/pitch 0.015 rad as a small tilt of the IMU quaternion) and a delay of whole ticks."""
 
     def __init__(self, noise_cfg: NoiseConfig, enabled: bool, level: float | None, delay: int, seed: int):
         spec = robot_spec()
@@ -198,11 +197,9 @@ class SensorModel:
         self.buf = []
         self.delay = int(delay)
 
-    def read(self, d: mujoco.MjData) -> Sensors:
-        return self.read_pair(d)[1]
-
-    def read_pair(self, d: mujoco.MjData) -> tuple[Sensors, Sensors]:
-        """(newest, `delay` ticks older) readings, the same noisy sample buffered."""
+    def read(self, d: mujoco.MjData) -> tuple[Sensors, Sensors]:
+        """(newest, `delay` ticks older) readings, the same noisy sample buffered: the PD acts on the
+        first, the policy sees the second."""
         if not self.enabled and self.delay <= 0:  # the controller does not keep the arrays: views do
             s = Sensors(d.qpos[7:], d.qvel[6:], d.qpos[3:7], d.qvel[3:6])
             return s, s
@@ -339,7 +336,7 @@ def run_sim2sim(policy, script: CommandScript, cfg: EnvConfig = EnvConfig(), opt
         if policy_tick:  # shifts happen only here; 10 ms is ample for unwrapping the yaw
             gt.update_yaw(d)
             shifts_before = ctrl.clock.shifts
-        newest, seen = sensors.read_pair(d)  # the PD acts on the newest encoders, the policy on `seen`
+        newest, seen = sensors.read(d)
         tau = ctrl.tick(newest, policy_sensors=seen)
         if policy_tick and ctrl.clock.shifts != shifts_before:  # a new period starts at this state
             pose = _pose(d, gt)

@@ -145,19 +145,6 @@ def test_policy_sees_the_delayed_sensors_and_the_pd_the_newest():
     np.testing.assert_allclose(tau, 0.0, atol=1e-12)
 
 
-def test_sensor_model_delays_by_whole_ticks():
-    from p2p_mjx.sim2sim import SensorModel
-    from p2p_mjx.config import NoiseConfig
-    m = type("D", (), {})()
-    sm = SensorModel(NoiseConfig(), enabled=False, level=None, delay=2, seed=0)
-    got = []
-    for k in range(4):
-        m.qpos, m.qvel = np.full(19, float(k)), np.zeros(18)
-        got.append(sm.read_pair(m))
-    assert [g[0].q[0] for g in got] == [0, 1, 2, 3]  # newest
-    assert [g[1].q[0] for g in got] == [0, 0, 0, 1]  # two ticks older (the first reading until then)
-
-
 # ------------------------------------------------------------------------------------- vs MJX
 def _sensors_of(data, r):
     qpos, qvel = np.asarray(data.qpos[r], np.float64), np.asarray(data.qvel[r], np.float64)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from p2p_mjx import cli, sim2sim
+from p2p_mjx.config import NoiseConfig
 from p2p_mjx.deploy import StandInPolicy, load_policy
 from p2p_mjx.errors import UserError
 from p2p_mjx.sim2sim import parse_script
@@ -147,3 +148,14 @@ def test_bench_runs():
     b = sim2sim.bench(StandInPolicy(scale=0.0), 200)
     assert b["policy_tick_us"] > b["pd_tick_us"] > 0 and b["rollout_real_time_factor"] > 0
     assert 0 < b["sim_step_us"] < 1000  # a 1 ms step of this model is far below real time
+
+
+def test_sensor_model_delays_by_whole_ticks():
+    m = type("D", (), {})()
+    sm = sim2sim.SensorModel(NoiseConfig(), enabled=False, level=None, delay=2, seed=0)
+    got = []
+    for k in range(4):
+        m.qpos, m.qvel = np.full(19, float(k)), np.zeros(18)
+        got.append(sm.read(m))
+    assert [g[0].q[0] for g in got] == [0, 1, 2, 3]  # newest
+    assert [g[1].q[0] for g in got] == [0, 0, 0, 1]  # two ticks older (the first reading until then)
