@@ -1,7 +1,8 @@
 """Shared test setup: CPU JAX with a persistent compilation cache, and session-wide compiled envs.
 
 MJX compiles take ~30 s each on CPU, so the env variants and their jitted reset/step are built once
-per test session here and shared by every file (`env_default`, `env_det`).
+per test session here and shared by every file (`env_default`, `env_det`); under pytest-xdist
+(`.ci/run`: two workers, whole files per worker) once per worker, the persistent cache shared.
 """
 from __future__ import annotations
 
