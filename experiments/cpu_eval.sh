@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The CPU checks of an exported policy after a GPU job, in one go (~5 minutes on 2 cores):
+# The CPU checks of an exported policy after a GPU job, in one go (163-204 s on the 2-core CPU, 2026-12-16):
 #   bash experiments/cpu_eval.sh POLICY.npz OUT_DIR [N_PER_GROUP (default 16)]
 # writes OUT_DIR/{eval_single/, velocity_probe.txt, demo/, hardware/, summary.txt}: the single
 # point-to-point protocol in MJX (CPU), the mean-velocity gain probe, the demo script in CPU MuJoCo and
@@ -9,16 +9,17 @@ set -eu
 P=$1; O=$2; N=${3:-16}
 [ -f "$P" ] || { echo "$0: policy file $P does not exist" >&2; exit 2; }
 mkdir -p "$O"
-T0=$(date +%s); stamp() { echo "[cpu_eval +$(( $(date +%s) - T0 ))s] $*"; }
-stamp "eval single --n $N"
-p2p-mjx eval single --policy "$P" --n "$N" --out "$O/eval_single" > "$O/eval_single.log" 2>&1
-stamp "velocity probe"
-python experiments/velocity_probe.py --policy "$P" --n 8 > "$O/velocity_probe.txt" 2>&1
-stamp "demo"
-p2p-mjx demo --policy "$P" --out "$O/demo" > "$O/demo.log" 2>&1
-stamp "eval hardware"
-p2p-mjx eval hardware --policy "$P" --out "$O/hardware" --workers "$(nproc)" > "$O/hardware.log" 2>&1
-stamp "done"
+T0=$(date +%s)
+step() {  # step NAME LOG CMD...: run CMD with its output in LOG; on failure show LOG's tail and stop
+  local name=$1 log=$2; shift 2
+  echo "[cpu_eval +$(( $(date +%s) - T0 ))s] $name"
+  "$@" > "$log" 2>&1 || { tail -n 20 "$log" >&2; echo "$0: $name failed (log: $log)" >&2; exit 1; }
+}
+step "eval single --n $N" "$O/eval_single.log" p2p-mjx eval single --policy "$P" --n "$N" --out "$O/eval_single"
+step "velocity probe" "$O/velocity_probe.txt" python experiments/velocity_probe.py --policy "$P" --n 8
+step "demo" "$O/demo.log" p2p-mjx demo --policy "$P" --out "$O/demo"
+step "eval hardware" "$O/hardware.log" p2p-mjx eval hardware --policy "$P" --out "$O/hardware" --workers "$(nproc)"
+echo "[cpu_eval +$(( $(date +%s) - T0 ))s] done"
 {
   echo "# $P ($(date -u +%F), $(git log -1 --format=%h 2>/dev/null))"
   cat "$O/eval_single/table.md"; echo
