@@ -89,3 +89,13 @@ def test_unnamed_carry_is_only_for_a_job_without_run_name(tmp_path):
     assert not (tmp_path / "runs/named").exists()  # a named job does not take the unnamed carry
     assert _job(tmp_path).returncode == 0
     assert (tmp_path / "runs/stage1/config.json").is_file()
+
+
+def test_cpu_eval_rejects_bad_arguments_before_running_anything(tmp_path):
+    script = str(EXPERIMENTS / "cpu_eval.sh")
+    r = subprocess.run(["bash", script], capture_output=True, text=True)
+    assert r.returncode == 2 and "usage:" in r.stderr
+    r = subprocess.run(["bash", script, str(tmp_path / "missing.npz"), str(tmp_path / "out")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "missing.npz does not exist" in r.stderr
+    assert not (tmp_path / "out").exists()  # nothing written
