@@ -162,15 +162,18 @@ class P2PEnv:
         already U{0..episode_steps-1} policy steps into its episode (times out that much earlier) and
         its first period is a standing one of U{1..steps per gait period} steps. Command periods last
         multiples of the gait period, so robots reset together keep their gait clocks in phase until
-        they fall; a 20-step update would then see every robot at the same gait phase. (The state's
-        observation still shows the reset's command for that first step; the next one is current.)"""
+        they fall; a 20-step update would then see every robot at the same gait phase. Its processed
+        targets (what the first step is scored against) are the standing period's; its observation still
+        shows the reset's command for that first step, the next one is current.)"""
         k_steps, k_stand = jax.random.split(key)
         steps = jax.random.randint(k_steps, (), 0, self.cfg.episode_steps, dtype=state.info["steps"].dtype)
         n_gait = max(int(round(self.cfg.commands.gait_period / self.dt)), 1)
         n = jax.random.randint(k_stand, (), 1, n_gait + 1)
         cmd = state.cmd.replace(xi0=jnp.zeros_like(state.cmd.xi0), T0=n.astype(state.cmd.T0.dtype) * self.dt,
-                                k_timer=jnp.zeros_like(state.cmd.k_timer), k_move=jnp.zeros_like(state.cmd.k_move))
-        return state.replace(cmd=cmd, info={**state.info, "steps": steps})
+                                k_timer=jnp.zeros_like(state.cmd.k_timer), k_move=jnp.zeros_like(state.cmd.k_move),
+                                v_f=jnp.zeros_like(state.cmd.v_f), w_f=jnp.zeros_like(state.cmd.w_f))
+        state = state.replace(cmd=cmd, info={**state.info, "steps": steps})
+        return self._update_targets(state, self._measure(state.data, state.gait.force_hist, state.yaw))
 
     # ------------------------------------------------------------------------------------ step
     def step(self, state: State, action: jax.Array, weights: dict) -> State:

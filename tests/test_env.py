@@ -4,6 +4,7 @@ observation shapes, non-negative reward, time-out truncation."""
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -115,6 +116,11 @@ def test_time_out_sets_truncation(env_det):
 def test_random_episode_start_shortens_only_the_first_episode(env_det):
     ce = env_det  # 5 policy steps per episode
     st = ce.reset(ce.keys(3))
+    # as if the reset had drawn a moving first period (EnvConfig.reset_moving): its targets must not survive
+    t = st.targets
+    st = st.replace(targets=t.replace(standing=jnp.zeros_like(t.standing), v_des=jnp.ones_like(t.v_des),
+                                      p_hat=t.p_hat + 0.3, th_hat=t.th_hat + 0.2),
+                    cmd=st.cmd.replace(v_f=jnp.ones_like(st.cmd.v_f)))
     late = jax.vmap(ce.env.random_episode_start)(st, ce.keys(4))
     steps = np.asarray(late.info["steps"])
     assert steps.dtype == np.int32 and steps.min() >= 0 and steps.max() <= 4 and len(set(steps)) > 1
@@ -124,6 +130,12 @@ def test_random_episode_start_shortens_only_the_first_episode(env_det):
     assert T0.min() >= 0.01 - 1e-6 and T0.max() <= 0.9 + 1e-6 and len(set(np.round(T0 / 0.01))) > 1
     np.testing.assert_allclose(T0 / 0.01, np.round(T0 / 0.01), atol=1e-4)
     np.testing.assert_array_equal(late.data.qpos, st.data.qpos)  # the robot itself is as reset
+    # the first step is scored against the standing period: hold the start pose, no velocity target
+    np.testing.assert_array_equal(late.targets.standing, True)
+    np.testing.assert_allclose(late.targets.p_hat, late.cmd.start_xy, atol=1e-6)
+    np.testing.assert_allclose(late.targets.th_hat, late.cmd.start_yaw, atol=1e-6)
+    np.testing.assert_array_equal(late.targets.v_des, 0.0)
+    np.testing.assert_array_equal(late.cmd.v_f, 0.0)
     nxt = ce.step(late, ce.zeros(), ce.weights)  # the compiled step: same signature
     np.testing.assert_array_equal(nxt.done, (steps == 4).astype(np.float32))  # 5th step -> time-out
     np.testing.assert_array_equal(ce.auto_reset(nxt).info["steps"], np.where(steps == 4, 0, steps + 1))

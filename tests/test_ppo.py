@@ -40,6 +40,25 @@ def test_initial_action_std_is_the_configs():
         np.testing.assert_allclose(nets.parametric_action_distribution.create_dist((loc, scale)).scale, std, rtol=1e-6)
 
 
+def test_time_outs_are_bootstrapped_and_falls_are_not():
+    """The rollout stores discount = 1 - done and the env's truncation flag; Brax's loss turns them
+    into termination = done & ~truncation for its GAE. Hand-computed, one robot, gamma 0.5, lambda 1,
+    rewards 1..4, values 10..40, bootstrap 50, done at step 1."""
+    from brax.training.agents.ppo import losses as ppo_losses
+    r, v = jnp.array([[1.0], [2.0], [3.0], [4.0]]), jnp.array([[10.0], [20.0], [30.0], [40.0]])
+    done = jnp.array([[0.0], [1.0], [0.0], [0.0]])
+
+    def vs(trunc):
+        discount = 1.0 - done
+        term = (1.0 - discount) * (1.0 - trunc)  # as in compute_ppo_loss
+        return np.asarray(ppo_losses.compute_gae(trunc, term, r, v, jnp.array([50.0]), 1.0, 0.5)[0])[:, 0]
+
+    # time-out at step 1: that step is masked, step 0 bootstraps from V(obs_1) = 20: 1 + 0.5 * 20
+    np.testing.assert_allclose(vs(done), [11.0, 20.0, 17.5, 29.0])
+    # fall at step 1: no value past it, step 1's target is its reward and step 0's is 1 + 0.5 * 2
+    np.testing.assert_allclose(vs(jnp.zeros_like(done)), [2.0, 2.0, 17.5, 29.0])
+
+
 def test_random_episode_start_spreads_the_first_time_outs():
     env, mesh = toy_env(), ppo.make_mesh()  # toy episodes: 50 steps
     ts0 = ppo.init_train_state(env, TOY_CFG, mesh)
