@@ -164,7 +164,7 @@ class P2PEnv:
         multiples of the gait period, so robots reset together keep their gait clocks in phase until
         they fall; a 20-step update would then see every robot at the same gait phase. Its processed
         targets (what the first step is scored against) are the standing period's; its observation still
-        shows the reset's command for that first step, the next one is current.)"""
+        shows the reset's command for that first step, the next one is current."""
         k_steps, k_stand = jax.random.split(key)
         steps = jax.random.randint(k_steps, (), 0, self.cfg.episode_steps, dtype=state.info["steps"].dtype)
         n_gait = max(int(round(self.cfg.commands.gait_period / self.dt)), 1)
