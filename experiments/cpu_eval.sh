@@ -9,17 +9,17 @@ set -eu
 P=$1; O=$2; N=${3:-16}
 [ -f "$P" ] || { echo "$0: policy file $P does not exist" >&2; exit 2; }
 mkdir -p "$O"
-T0=$(date +%s)
+T0=$(date +%s); stamp() { echo "[cpu_eval +$(( $(date +%s) - T0 ))s] $*"; }
 step() {  # step NAME LOG CMD...: run CMD with its output in LOG; on failure show LOG's tail and stop
   local name=$1 log=$2; shift 2
-  echo "[cpu_eval +$(( $(date +%s) - T0 ))s] $name"
+  stamp "$name"
   "$@" > "$log" 2>&1 || { tail -n 20 "$log" >&2; echo "$0: $name failed (log: $log)" >&2; exit 1; }
 }
 step "eval single --n $N" "$O/eval_single.log" p2p-mjx eval single --policy "$P" --n "$N" --out "$O/eval_single"
 step "velocity probe" "$O/velocity_probe.txt" python experiments/velocity_probe.py --policy "$P" --n 8
 step "demo" "$O/demo.log" p2p-mjx demo --policy "$P" --out "$O/demo"
 step "eval hardware" "$O/hardware.log" p2p-mjx eval hardware --policy "$P" --out "$O/hardware" --workers "$(nproc)"
-echo "[cpu_eval +$(( $(date +%s) - T0 ))s] done"
+stamp "done"
 {
   echo "# $P ($(date -u +%F), $(git log -1 --format=%h 2>/dev/null))"
   cat "$O/eval_single/table.md"; echo
