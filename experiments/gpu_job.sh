@@ -7,11 +7,16 @@
 #                      default G1JoystickFlatTerrain) with 8192 envs, all on this card
 #   SWEEP=1            p2p-mjx bench sweep: K = 4 reward variants (2048 robots each, SWEEP_UPDATES updates, default
 #                      20) in one program vs one after another (SWEEP_TIMEOUT s, default 330)
-#   ABLATION=1         reward ablation of issue 6 in one program: `p2p-mjx sweep --drop ABL_DROP` (default
-#                      position_log,velocity,stop,action_filter: base + 4 variants, ABL_ENVS robots each, default
-#                      2048) for ABL_MIN minutes (default 8), resuming runs/ablation on a warm machine; hands back
-#                      ablation/<variant>/{metrics.csv,policy.npz} and sweep.json (checkpoints stay on the machine:
-#                      5 x 13 MB does not fit the carry), and with ABL_EVAL=<n> `p2p-mjx eval single --n n` of each
+#   ABLATION=1         a reward sweep in one program (`p2p-mjx sweep`, ABL_ENVS robots per variant, default 2048) for
+#                      ABL_MIN minutes (default 8), resuming runs/ablation on a warm machine. Variants: the issue-6
+#                      ablation `--drop ABL_DROP` (default position_log,velocity,stop,action_filter: base + 4), or
+#                      ABL_VARY="NAME=v1,v2 .." (each a --vary; ABL_MODE product|zip) instead; ABL_PARAMS="K=V .."
+#                      extra bindings; ABL_INIT=<run.tgz> starts every variant from that packed run (--init_from).
+#                      With ABL_EVAL=<n>, `p2p-mjx eval single --n n` of each variant's export. Hands back one
+#                      archive, ablation.tgz.* (<=15 MB pieces): sweep.json and per variant metrics.csv,
+#                      policy.npz and eval_single/{table.md,metrics.json}; ABL_KEEP=<variant> also packs that
+#                      variant's last checkpoint as keep.tgz.* (a packed run like run.tgz.*: cat the pieces for
+#                      RESUME=, to continue that variant alone)
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
@@ -49,19 +54,39 @@ fi
 if [ "${ABLATION:-0}" = 1 ]; then
   AB=runs/ablation
   if [ -f $AB/sweep.json ]; then AARGS=--resume
-  else AARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.num_envs=${ABL_ENVS:-2048} --drop ${ABL_DROP:-position_log,velocity,stop,action_filter}"; fi
+  else
+    AARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.num_envs=${ABL_ENVS:-2048}"
+    for kv in ${ABL_PARAMS:-}; do AARGS="$AARGS --gin_param $kv"; done
+    if [ -n "${ABL_VARY:-}" ]; then
+      for v in $ABL_VARY; do AARGS="$AARGS --vary $v"; done; AARGS="$AARGS --mode ${ABL_MODE:-product}"
+    else AARGS="$AARGS --drop ${ABL_DROP:-position_log,velocity,stop,action_filter}"; fi
+    if [ -n "${ABL_INIT:-}" ]; then
+      rm -rf runs/abl_init; mkdir -p runs/abl_init; tar xzf "$ABL_INIT" -C runs/abl_init || exit 1
+      src=$(ls runs/abl_init/*/config.json 2>/dev/null | head -1)
+      [ -n "$src" ] || { echo "ABL_INIT=$ABL_INIT holds no <dir>/config.json"; exit 1; }
+      AARGS="$AARGS --init_from $(dirname "$src")"
+    fi
+  fi
   stamp "ablation sweep $AARGS"
   python3 -m p2p_mjx.cli sweep $AARGS --run_dir $AB ${ABL_UPDATES:+--num_updates $ABL_UPDATES} --max_minutes ${ABL_MIN:-8} --no_progress 2>&1 | quiet | tail -8
   if [ "${ABL_EVAL:-0}" != 0 ]; then  # every variant in one process: one compile of the protocol's rollout
     stamp "eval single of every variant (n=$ABL_EVAL per group)"
     python3 -c "from p2p_mjx import sweep; print(*sweep.evaluate_sweep('$AB', n_per_group=$ABL_EVAL), 'evaluated')" 2>&1 | quiet
   fi
-  mkdir -p $OUT/ablation && cp $AB/sweep.json $OUT/ablation/
+  files=sweep.json
   for d in $AB/*/; do
-    v=$(basename $d); mkdir -p $OUT/ablation/$v; cp $d/metrics.csv $d/config.json $OUT/ablation/$v/
+    v=$(basename $d); [ -f $d/config.json ] || continue
     [ -f $d/policy.npz ] || python3 -m p2p_mjx.cli export $d --out $d/policy.npz 2>&1 | quiet
-    cp $d/policy.npz $OUT/ablation/$v/; [ -d $d/eval_single ] && cp -r $d/eval_single $OUT/ablation/$v/ && cat $d/eval_single/table.md
+    for f in metrics.csv policy.npz eval_single/table.md eval_single/metrics.json; do [ -f $d/$f ] && files="$files $v/$f"; done
+    [ -f $d/eval_single/table.md ] && { echo "$v:"; cat $d/eval_single/table.md; }
   done
+  # one archive: the tool hands back at most 8 files, at most 2 folders down
+  (cd $AB && tar cz $files) | split -b 15M - $OUT/ablation.tgz.
+  if [ -n "${ABL_KEEP:-}" ]; then
+    k=$AB/$ABL_KEEP; last=$(ls $k/checkpoints 2>/dev/null | sort -n | tail -1)
+    if [ -n "$last" ]; then (cd $AB && tar cz $ABL_KEEP/config.json $ABL_KEEP/metrics.csv $ABL_KEEP/checkpoints/$last) | split -b 15M - $OUT/keep.tgz.
+    else echo "ABL_KEEP=$ABL_KEEP: no checkpoint in $k"; fi
+  fi
 fi
 RN=${RUN_NAME:-stage1}; RUN=runs/$RN; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 for kv in ${GIN_PARAMS:-}; do ARGS="$ARGS --gin_param $kv"; done

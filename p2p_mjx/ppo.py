@@ -213,27 +213,14 @@ def event_means(m: dict, axis_name=None) -> dict:
     return out
 
 
-def make_train_step(env, cfg: PPOConfig, mesh: Mesh):
-    """Returns `step(ts, weights) -> (ts, metrics)`, jitted, ts donated; metrics are replicated scalars."""
-    # fields that don't enter the step: runs differing only in them share one compilation
-    step_cfg = dataclasses.replace(cfg, num_updates=0, seed=0, checkpoint_every=1, log_every=1)
-    return _cached(env, ("step", step_cfg, mesh), lambda: _make_train_step(env, step_cfg, mesh))
-
-
-def _make_train_step(env, cfg: PPOConfig, mesh: Mesh):
-    n_local = check_batch(cfg, mesh.size)
-    nets = make_networks(env.observation_size, env.action_size, cfg)
+def make_rollout(env, nets, unroll_length: int):
+    """`rollout(params, normalizer, (env_state, ep_return, ep_length), key, weights)` -> (carry, (Transition,
+    stats)), each leaf (unroll_length, n, ...): the sampled policy acts on the vmapped env, which resets
+    robots that are done. A transition's discount is 1 - done and its `truncation` the env's time-out flag,
+    from which Brax's loss bootstraps time-outs but not falls."""
     dist = nets.parametric_action_distribution
-    optimizer = make_optimizer(cfg)
     v_step = jax.vmap(env.step, in_axes=(0, 0, None))
     v_reset = jax.vmap(env.auto_reset)
-    pmean = functools.partial(jax.lax.pmean, axis_name=AXIS)
-    loss_fn = functools.partial(
-        ppo_losses.compute_ppo_loss, ppo_network=nets, entropy_cost=cfg.entropy_coef, discounting=cfg.gamma,
-        gae_lambda=cfg.gae_lambda, clipping_epsilon=cfg.clip_eps, normalize_advantage=True,
-        # Brax's value loss is 0.5 * vf_coefficient * mean(max(err^2, clipped^2)); RSL-RL's (the reference)
-        # has no 0.5, so 2x keeps PPOConfig.value_coef meaning what REFERENCE.md §9 means.
-        vf_coefficient=2.0 * cfg.value_coef, clipping_epsilon_value=cfg.clip_eps)
 
     def rollout(params, normalizer, carry, key, weights):
         def one_step(c, k):
@@ -255,7 +242,31 @@ def _make_train_step(env, cfg: PPOConfig, mesh: Mesh):
             s = v_reset(s)
             return (s, ep_ret * (1 - done), ep_len * (1 - done)), (tr, stats)
 
-        return jax.lax.scan(one_step, carry, jax.random.split(key, cfg.unroll_length))
+        return jax.lax.scan(one_step, carry, jax.random.split(key, unroll_length))
+
+    return rollout
+
+
+def make_train_step(env, cfg: PPOConfig, mesh: Mesh):
+    """Returns `step(ts, weights) -> (ts, metrics)`, jitted, ts donated; metrics are replicated scalars."""
+    # fields that don't enter the step: runs differing only in them share one compilation
+    step_cfg = dataclasses.replace(cfg, num_updates=0, seed=0, checkpoint_every=1, log_every=1)
+    return _cached(env, ("step", step_cfg, mesh), lambda: _make_train_step(env, step_cfg, mesh))
+
+
+def _make_train_step(env, cfg: PPOConfig, mesh: Mesh):
+    n_local = check_batch(cfg, mesh.size)
+    nets = make_networks(env.observation_size, env.action_size, cfg)
+    optimizer = make_optimizer(cfg)
+    pmean = functools.partial(jax.lax.pmean, axis_name=AXIS)
+    loss_fn = functools.partial(
+        ppo_losses.compute_ppo_loss, ppo_network=nets, entropy_cost=cfg.entropy_coef, discounting=cfg.gamma,
+        gae_lambda=cfg.gae_lambda, clipping_epsilon=cfg.clip_eps, normalize_advantage=True,
+        # Brax's value loss is 0.5 * vf_coefficient * mean(max(err^2, clipped^2)); RSL-RL's (the reference)
+        # has no 0.5, so 2x keeps PPOConfig.value_coef meaning what REFERENCE.md §9 means.
+        vf_coefficient=2.0 * cfg.value_coef, clipping_epsilon_value=cfg.clip_eps)
+
+    rollout = make_rollout(env, nets, cfg.unroll_length)
 
     def sgd_step(carry, xs):
         params, opt_state, normalizer = carry

@@ -5,7 +5,7 @@ settings are K rows of one stacked pytree, and `jax.vmap(step)` over (stacked Tr
 weights) trains all K at once: one compilation, one program per update, whatever K is.
 
 Each variant k is exactly the single run `train(..., weights=weight_list[k])` with
-`PPOConfig.seed = seeds[k]`: its TrainState is `ppo.init_train_state` with `PRNGKey(seeds[k])` (own
+`PPOConfig.seed = seeds[k]` (and `init_from` passed on, when the sweep starts from a trained run): its TrainState is `ppo.init_train_state` with `PRNGKey(seeds[k])` (own
 networks, robots and key stream), and vmap does not mix rows (tests/test_sweep.py pins this to float
 tolerance).
 
@@ -128,10 +128,15 @@ def _stacked_shardings(mesh, ts):
                         spec, ts, is_leaf=lambda x: isinstance(x, P))
 
 
-def init_stacked(env, cfg: PPOConfig, mesh, seeds: Sequence[int]):
-    """K fresh TrainStates (variant k: `ppo.init_train_state` with PRNGKey(seeds[k])), stacked."""
+def init_stacked(env, cfg: PPOConfig, mesh, seeds: Sequence[int], init_from=None):
+    """K fresh TrainStates (variant k: `ppo.init_train_state` with PRNGKey(seeds[k])), stacked.
+    init_from: a run directory whose params, normalizer and Adam moments every variant starts from,
+    as `train(..., init_from=...)` does for one run (own robots and key stream per variant still)."""
     from p2p_mjx import ppo
+    from p2p_mjx.train import _init_from
     states = [ppo.init_train_state(env, cfg, mesh, key=jax.random.PRNGKey(int(s))) for s in seeds]
+    if init_from is not None:
+        states = [_init_from(s, pathlib.Path(init_from), env, cfg, mesh) for s in states]
     ts = stack([jax.device_get(s) for s in states])
     return jax.device_put(ts, _stacked_shardings(mesh, ts))
 
@@ -242,7 +247,8 @@ def _restore_stacked(ts, variants, mesh):
 def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, num_updates: int | None = None,
                 seeds: Sequence[int] | None = None, *, run_dir=None, names: Sequence[str] | None = None,
                 env=None, progress: bool = True, return_state: bool = False, resume: bool = False,
-                max_minutes: float | None = None, diverged: Sequence | None = None) -> SweepResult:
+                max_minutes: float | None = None, diverged: Sequence | None = None,
+                init_from=None) -> SweepResult:
     """Train K = len(weight_list) variants in one vmapped program; see the module docstring.
 
     weight_list: RewardWeights (or complete {term: value} dicts), one per variant. seeds: one int per
@@ -254,6 +260,8 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
     max_minutes: stop after the update that crosses this wall-clock, with a checkpoint of every
       variant (so a sweep spans several time-limited jobs).
     diverged: per variant, the update it diverged at (None: alive), as read back by resume_args.
+    init_from: a finished run whose params, normalizer and Adam moments start every variant (a fresh
+      sweep only), e.g. to compare reward changes for fine-tuning a trained policy.
     """
     from p2p_mjx import ppo
     from p2p_mjx.checkpoint import Checkpointer, save_config
@@ -287,7 +295,9 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
         variants.append(Variant(n, w, s, vdir, diverged_at=None if diverged is None else diverged[k]))
     if resume and run_dir is None:
         raise ConfigError("train_sweep: resume needs the sweep's run_dir")
-    ts = init_stacked(env, ppo_cfg, mesh, seeds)
+    if resume and init_from is not None:
+        raise ConfigError("train_sweep: init_from starts a fresh sweep; a resumed one continues its checkpoints")
+    ts = init_stacked(env, ppo_cfg, mesh, seeds, init_from)
     update, wall0 = 0, 0.0
     if resume:
         ts, update, wall0 = _restore_stacked(ts, variants, mesh)
@@ -305,7 +315,8 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
             cfgs.append((ecfg, pcfg))
             if not resume:
                 save_config(v.run_dir, ecfg, pcfg, observation_size=dict(env.observation_size),
-                            action_size=int(env.action_size), sweep=str(run_dir))
+                            action_size=int(env.action_size), sweep=str(run_dir),
+                            init_from=str(init_from) if init_from is not None else None)
             logs.append(_Logs(v.run_dir, update, update * steps_per_update, tensorboard=False))
             ckpts.append(Checkpointer(v.run_dir))
         _write_manifest(run_dir, env_cfg, ppo_cfg, variants, update, target)

@@ -3,6 +3,8 @@
   p2p-mjx sweep --gin experiments/configs/smoke.gin --vary position_log=0,4 --vary stop=0,5 \
       --run_dir runs/sweep1 [--mode product|zip] [--seeds 0,1] [--num_updates N] [--max_minutes M]
   p2p-mjx sweep --gin experiments/configs/fast.gin --drop position_log,velocity,stop,action_filter --run_dir runs/abl
+  p2p-mjx sweep --gin experiments/configs/fast_coarse_free_swing.gin --init_from runs/freeswing \
+      --vary position_log=4,8 --run_dir runs/finetune   # every variant starts from a trained run
   p2p-mjx sweep --resume --run_dir runs/sweep1 [--num_updates N] [--max_minutes M]
 
 K = (settings of --vary: cartesian product, or zip) x (seeds). Each variant is written as an
@@ -31,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run_dir", required=True, help="sweep directory: sweep.json + one run directory per variant")
     p.add_argument("--num_updates", type=int, help="updates per variant (default: PPOConfig.num_updates)")
     p.add_argument("--max_minutes", type=float, help="stop cleanly after this many minutes, every variant checkpointed")
+    p.add_argument("--init_from", metavar="RUN_DIR",
+                   help="every variant starts from this finished run's params, normalizer and Adam moments "
+                        "(as `train --init_from`; a fresh sweep's config and learning rate)")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep in --run_dir (its saved variants and configs; no --gin/--vary)")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
@@ -83,8 +88,9 @@ def run(args) -> int:
     if args.max_minutes is not None and args.max_minutes <= 0:
         raise UserError(f"--max_minutes: expected > 0, got {args.max_minutes}")
     if args.resume:
-        if args.gin or args.gin_param or args.vary or args.seeds or args.drop:
-            raise UserError("--resume continues the sweep's saved variants; drop --gin/--gin_param/--vary/--drop/--seeds")
+        if args.gin or args.gin_param or args.vary or args.seeds or args.drop or args.init_from:
+            raise UserError("--resume continues the sweep's saved variants; "
+                            "drop --gin/--gin_param/--vary/--drop/--seeds/--init_from")
         from p2p_mjx.sweep import resume_args, train_sweep
         a = resume_args(args.run_dir)
         saved = a.pop("num_updates")
@@ -104,6 +110,6 @@ def run(args) -> int:
 
     from p2p_mjx.sweep import train_sweep  # jax import after argument checks: bad input fails fast
     r = train_sweep(env_cfg, ppo_cfg, ws, args.num_updates, seeds, run_dir=args.run_dir, names=names,
-                    progress=not args.no_progress, max_minutes=args.max_minutes)
+                    progress=not args.no_progress, max_minutes=args.max_minutes, init_from=args.init_from)
     _report(r)
     return 0

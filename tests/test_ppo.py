@@ -59,6 +59,28 @@ def test_time_outs_are_bootstrapped_and_falls_are_not():
     np.testing.assert_allclose(vs(jnp.zeros_like(done)), [2.0, 2.0, 17.5, 29.0])
 
 
+def test_rollout_marks_falls_as_terminal_and_time_outs_as_truncated():
+    """Our rollout feeds the loss above: discount 1 - done on both kinds of episode end, truncation only
+    on a time-out. Toy episodes of 3 steps; robot 0 starts flying out of the arena (a fall at step 0),
+    robot 1 times out at steps 2 and 5; robot 0's next episode times out at step 3."""
+    from toy_env import ToyEnv
+    env, mesh = ToyEnv(episode_steps=3), ppo.make_mesh()
+    ts = ppo.init_train_state(env, TOY_CFG, mesh)
+    s = ts.env_state
+    s = s.replace(pos=s.pos.at[0].set(jnp.array([2.95, 0.0])), vel=s.vel.at[0].set(jnp.array([10.0, 0.0])))
+    nets = ppo.make_networks(env.observation_size, env.action_size, TOY_CFG)
+    rollout = jax.jit(ppo.make_rollout(env, nets, 6))
+    _, (tr, stats) = rollout(ts.params, ts.normalizer, (s, ts.ep_return, ts.ep_length), jax.random.PRNGKey(1),
+                             env.default_weights())
+    discount, trunc = np.asarray(tr.discount), np.asarray(tr.extras["state_extras"]["truncation"])
+    np.testing.assert_array_equal(discount[:, 0], [0, 1, 1, 0, 1, 1])
+    np.testing.assert_array_equal(trunc[:, 0], [0, 0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(discount[:, 1], [1, 1, 0, 1, 1, 0])
+    np.testing.assert_array_equal(trunc[:, 1], [0, 0, 1, 0, 0, 1])
+    np.testing.assert_array_equal(np.asarray(stats["ep_length"])[:, 0], [1, 0, 0, 3, 0, 0])
+    np.testing.assert_array_equal(np.asarray(stats["ep_length"])[:, 1], [0, 0, 3, 0, 0, 3])
+
+
 def test_random_episode_start_spreads_the_first_time_outs():
     env, mesh = toy_env(), ppo.make_mesh()  # toy episodes: 50 steps
     ts0 = ppo.init_train_state(env, TOY_CFG, mesh)

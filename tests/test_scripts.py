@@ -99,3 +99,54 @@ def test_cpu_eval_rejects_bad_arguments_before_running_anything(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2 and "missing.npz does not exist" in r.stderr
     assert not (tmp_path / "out").exists()  # nothing written
+
+
+_STUB_PYTHON = r'''#!/usr/bin/env bash
+# stands in for python3: logs its arguments; `-m p2p_mjx.cli sweep` leaves a finished two-variant sweep
+echo "$*" >> "$STUB_LOG"
+case "$*" in
+  *" sweep "*)
+    for v in base position_log=8; do
+      mkdir -p runs/ablation/$v/checkpoints/3
+      echo "{}" > runs/ablation/$v/config.json; echo "update" > runs/ablation/$v/metrics.csv
+      echo x > runs/ablation/$v/checkpoints/3/state
+    done
+    echo "{}" > runs/ablation/sweep.json ;;
+  *" export "*) echo npz > "${@: -1}" ;;
+esac
+'''
+
+
+def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
+    """ABLATION=1 with ABL_VARY / ABL_PARAMS / ABL_INIT / ABL_KEEP: the sweep command the job builds, and
+    what comes back (one ablation.tgz with every variant's files, the kept variant's checkpoint apart)."""
+    import tarfile
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    (bindir / "python3").write_text(_STUB_PYTHON)
+    (bindir / "python3").chmod(0o755)
+    log = tmp_path / "calls.log"
+    r = _job(tmp_path, PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), ABLATION="1",
+             GIN="cfg/x.gin", ABL_VARY="position_log=4,8 stop=5", ABL_MODE="zip", ABL_PARAMS="A.b=1 C.d=2",
+             ABL_INIT=str(_pack(tmp_path / "src.tgz", "whatever")), ABL_KEEP="position_log=8", ABL_MIN="3")
+    assert r.returncode == 0, r.stdout + r.stderr
+    sweep_call = next(line for line in log.read_text().splitlines() if " sweep " in line).split()
+    assert sweep_call[:3] == ["-m", "p2p_mjx.cli", "sweep"]
+    args = " ".join(sweep_call[3:])
+    assert ("--gin cfg/x.gin --gin_param PPOConfig.num_envs=2048 --gin_param A.b=1 --gin_param C.d=2 "
+            "--vary position_log=4,8 --vary stop=5 --mode zip --init_from runs/abl_init/whatever "
+            "--run_dir runs/ablation --max_minutes 3") in args
+    out = tmp_path / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["ablation.tgz.aa", "keep.tgz.aa"]
+    with tarfile.open(out / "ablation.tgz.aa") as t:
+        assert sorted(t.getnames()) == ["base/metrics.csv", "base/policy.npz", "position_log=8/metrics.csv",
+                                        "position_log=8/policy.npz", "sweep.json"]
+    with tarfile.open(out / "keep.tgz.aa") as t:
+        assert "position_log=8/checkpoints/3/state" in t.getnames() and "position_log=8/config.json" in t.getnames()
+    # a bad ABL_INIT stops the job before the sweep
+    (tmp_path / "runs/ablation/sweep.json").unlink()
+    log.unlink()
+    r = _job(tmp_path, PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), ABLATION="1",
+             ABL_INIT=str(_pack(tmp_path / "bare.tgz", None)))
+    assert r.returncode == 1 and "holds no <dir>/config.json" in r.stdout
+    assert not log.exists() or " sweep " not in log.read_text()

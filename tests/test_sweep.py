@@ -41,10 +41,11 @@ def _max_diff(a, b):
                zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
-def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_fn):
+def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_fn, init_from=None):
     for k, (w, s) in enumerate(zip(ws, seeds)):
         single = train(tmpdir("single"), env_cfg, dataclasses.replace(ppo_cfg, seed=s), num_updates=n, env=env,
-                       weights=weights_fn(w), progress=False, tensorboard=False, return_state=True)
+                       weights=weights_fn(w), progress=False, tensorboard=False, return_state=True,
+                       init_from=init_from)
         assert jax.tree.structure(single.state.params) == jax.tree.structure(r.params(k))
         d = _max_diff(single.state.params, r.params(k))
         assert d < 1e-5, (k, d)
@@ -72,6 +73,29 @@ def test_toy_sweep_equals_single_runs():
         cfg = json.loads((d / "config.json").read_text())
         assert cfg["ppo"]["seed"] == seeds[k] and (d / "metrics.csv").is_file()
         assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["4", "6"]
+
+
+def test_toy_sweep_from_a_trained_run_equals_single_runs_from_it():
+    """--init_from: every variant starts from the source run's weights and Adam moments, exactly as
+    `train(..., init_from=src)` of each variant alone."""
+    env = toy_env()
+    src = tmpdir("toy_src")
+    trained = train(src, EnvConfig(), TOY_CFG, num_updates=5, env=env, progress=False, tensorboard=False,
+                    return_state=True)
+    ws = [{"position": 1.0, "effort": -0.01}, {"position": 2.0, "effort": -0.05}]
+    out = tmpdir("toy_sweep_init")
+    r0 = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=0, seeds=[0, 3], env=env, progress=False,
+                           return_state=True, init_from=src)
+    for k in range(2):  # before any update: the source's weights in every row, a fresh counter
+        assert _max_diff(r0.params(k), trained.state.params) == 0.0
+    assert np.asarray(r0.state.update).tolist() == [0, 0]
+    r = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=3, seeds=[0, 3], env=env, progress=False,
+                          return_state=True, run_dir=out, init_from=src)
+    _check_equal_to_single_runs(r, env, EnvConfig(), TOY_CFG, ws, [0, 3], 3, sweep.as_weights, init_from=src)
+    assert json.loads((out / "v1" / "config.json").read_text())["init_from"] == str(src)
+    with pytest.raises(Exception, match="run directory not found"):
+        sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=1, env=env, progress=False,
+                          init_from=tmpdir("toy_src_missing") / "nope")
 
 
 def test_toy_sweep_marks_a_diverged_variant_and_continues():
@@ -199,7 +223,9 @@ def test_sweep_cli_resume_errors(capsys):
     from p2p_mjx import cli
     d = str(tmpdir("cli_resume_bad"))
     assert cli.main(["sweep", "--resume", "--run_dir", d, "--vary", "stop=1"]) == 2
-    assert "drop --gin/--gin_param/--vary/--drop/--seeds" in capsys.readouterr().err
+    assert "drop --gin/--gin_param/--vary/--drop/--seeds/--init_from" in capsys.readouterr().err
+    assert cli.main(["sweep", "--resume", "--run_dir", d, "--init_from", d]) == 2
+    assert "continues the sweep's saved variants" in capsys.readouterr().err
     assert cli.main(["sweep", "--resume", "--run_dir", d]) == 2
     assert "not a sweep directory" in capsys.readouterr().err
     assert cli.main(["sweep", "--resume", "--run_dir", d, "--max_minutes", "0"]) == 2
