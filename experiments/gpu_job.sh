@@ -14,9 +14,9 @@
 #                      extra bindings; ABL_INIT=<run.tgz> starts every variant from that packed run (--init_from).
 #                      With ABL_EVAL=<n>, `p2p-mjx eval single --n n` of each variant's export. Hands back one
 #                      archive, ablation.tgz.* (<=15 MB pieces): sweep.json and per variant metrics.csv,
-#                      policy.npz and eval_single/{table.md,metrics.json}; ABL_KEEP=<variant> also packs that
-#                      variant's last checkpoint as keep.tgz.* (a packed run like run.tgz.*: cat the pieces for
-#                      RESUME=, to continue that variant alone)
+#                      policy.npz and eval_single/{table.md,metrics.json}; ABL_KEEP="<variant> .." also packs
+#                      the i-th named variant's last checkpoint as keep<i>.tgz.* (a packed run like run.tgz.*:
+#                      cat the pieces for RESUME=, to continue that variant alone; 13 MB each, at most 3 fit)
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
@@ -82,11 +82,13 @@ if [ "${ABLATION:-0}" = 1 ]; then
   done
   # one archive: the tool hands back at most 8 files, at most 2 folders down
   (cd $AB && tar cz $files) | split -b 15M - $OUT/ablation.tgz.
-  if [ -n "${ABL_KEEP:-}" ]; then
-    k=$AB/$ABL_KEEP; last=$(ls $k/checkpoints 2>/dev/null | sort -n | tail -1)
-    if [ -n "$last" ]; then (cd $AB && tar cz $ABL_KEEP/config.json $ABL_KEEP/metrics.csv $ABL_KEEP/checkpoints/$last) | split -b 15M - $OUT/keep.tgz.
-    else echo "ABL_KEEP=$ABL_KEEP: no checkpoint in $k"; fi
-  fi
+  i=0
+  for v in ${ABL_KEEP:-}; do  # each kept variant's last checkpoint as its own packed run, keep<i>.tgz.*
+    i=$((i + 1)); last=$(ls $AB/$v/checkpoints 2>/dev/null | sort -n | tail -1)
+    if [ -n "$last" ]; then echo "keep$i.tgz = $v (update $last)"
+      (cd $AB && tar cz $v/config.json $v/metrics.csv $v/checkpoints/$last) | split -b 15M - $OUT/keep$i.tgz.
+    else echo "ABL_KEEP: no checkpoint in $AB/$v"; fi
+  done
 fi
 RN=${RUN_NAME:-stage1}; RUN=runs/$RN; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"
 for kv in ${GIN_PARAMS:-}; do ARGS="$ARGS --gin_param $kv"; done

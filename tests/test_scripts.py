@@ -4,6 +4,7 @@ from __future__ import annotations
 import pathlib
 import subprocess
 
+import numpy as np
 import pytest
 
 EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
@@ -128,7 +129,7 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
     log = tmp_path / "calls.log"
     r = _job(tmp_path, PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), ABLATION="1",
              GIN="cfg/x.gin", ABL_VARY="position_log=4,8 stop=5", ABL_MODE="zip", ABL_PARAMS="A.b=1 C.d=2",
-             ABL_INIT=str(_pack(tmp_path / "src.tgz", "whatever")), ABL_KEEP="position_log=8", ABL_MIN="3")
+             ABL_INIT=str(_pack(tmp_path / "src.tgz", "whatever")), ABL_KEEP="position_log=8 nosuch base", ABL_MIN="3")
     assert r.returncode == 0, r.stdout + r.stderr
     sweep_call = next(line for line in log.read_text().splitlines() if " sweep " in line).split()
     assert sweep_call[:3] == ["-m", "p2p_mjx.cli", "sweep"]
@@ -137,12 +138,15 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
             "--vary position_log=4,8 --vary stop=5 --mode zip --init_from runs/abl_init/whatever "
             "--run_dir runs/ablation --max_minutes 3") in args
     out = tmp_path / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["ablation.tgz.aa", "keep.tgz.aa"]
+    assert sorted(p.name for p in out.iterdir()) == ["ablation.tgz.aa", "keep1.tgz.aa", "keep3.tgz.aa"]
+    assert "keep1.tgz = position_log=8 (update 3)" in r.stdout and "no checkpoint in runs/ablation/nosuch" in r.stdout
     with tarfile.open(out / "ablation.tgz.aa") as t:
         assert sorted(t.getnames()) == ["base/metrics.csv", "base/policy.npz", "position_log=8/metrics.csv",
                                         "position_log=8/policy.npz", "sweep.json"]
-    with tarfile.open(out / "keep.tgz.aa") as t:
+    with tarfile.open(out / "keep1.tgz.aa") as t:
         assert "position_log=8/checkpoints/3/state" in t.getnames() and "position_log=8/config.json" in t.getnames()
+    with tarfile.open(out / "keep3.tgz.aa") as t:
+        assert "base/checkpoints/3/state" in t.getnames()
     # a bad ABL_INIT stops the job before the sweep
     (tmp_path / "runs/ablation/sweep.json").unlink()
     log.unlink()
@@ -150,3 +154,31 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
              ABL_INIT=str(_pack(tmp_path / "bare.tgz", None)))
     assert r.returncode == 1 and "holds no <dir>/config.json" in r.stdout
     assert not log.exists() or " sweep " not in log.read_text()
+
+
+def test_progress_profile_reads_a_slow_walk(tmp_path):
+    """A robot that walks 80 % of the commanded speed along x and stops with the period: progress
+    0.2/0.4/0.6/0.8 at quarter periods and 0.8 at rest, x error -0.2 x command."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("progress_profile", EXPERIMENTS / "progress_profile.py")
+    pp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pp)
+    n_t, s, e, rest = 200, 10, 110, 150
+    traj = {"traj_pose": np.zeros((2, n_t, 3), np.float32), "traj_p_end": np.zeros((2, n_t, 2), np.float32),
+            "score_moving": np.array([[True], [True]]), "Ts": np.array([[1.0], [1.0]], np.float32),
+            "score_i_start": np.array([[s], [s]]), "score_i_end": np.array([[e], [e]]),
+            "score_i_rest": np.array([[rest], [rest]]), "xis": np.zeros((2, 1, 3), np.float32),
+            "score_err_rest": np.zeros((2, 1, 3))}
+    for r, length in enumerate((0.5, 1.0)):
+        k = np.arange(n_t)
+        traj["traj_pose"][r, :, 0] = 0.8 * length * np.clip((k - s) / (e - s), 0, 1)
+        traj["traj_p_end"][r, s:e] = (length, 0.0)
+        traj["xis"][r, 0] = (length, 0.0, 0.0)
+        traj["score_err_rest"][r, 0] = (-0.2 * length, 0.0, 0.0)
+    g = pp.profile(traj)[1.0]
+    assert g["n"] == 2 and g["length"] == pytest.approx(0.75)
+    np.testing.assert_allclose(g["progress"], [0.2, 0.4, 0.6, 0.8], atol=1e-6)
+    assert g["rest"] == pytest.approx(0.8)
+    slopes = pp.error_slopes(traj)
+    assert slopes["x"] == pytest.approx((-0.2, 0.0), abs=1e-6)
+    assert np.isnan(slopes["y"][0]) and slopes["y"][1] == 0.0  # no spread in the y commands
