@@ -17,10 +17,12 @@ import numpy as np
 
 
 def profile(traj: dict, fractions=(0.25, 0.5, 0.75, 1.0)) -> dict:
-    """{T_c: {"n", "length", "progress": [at each fraction], "rest"}} over the moving periods."""
+    """{T_c: {"n", "length", "progress": [at each fraction], "rest"}} over the moving periods of the
+    robots whose trajectories were kept (`eval single` keeps the first `traj_robots`; scores are of all)."""
     pose, p_end = traj["traj_pose"], traj["traj_p_end"]
-    moving, Ts = traj["score_moving"], traj["Ts"]
-    i0, i1, ir = traj["score_i_start"], traj["score_i_end"], traj["score_i_rest"]
+    kept = pose.shape[0]
+    moving, Ts = traj["score_moving"][:kept], traj["Ts"][:kept]
+    i0, i1, ir = (traj[k][:kept] for k in ("score_i_start", "score_i_end", "score_i_rest"))
     last = pose.shape[1] - 1
     rows = []
     for r, j in zip(*np.nonzero(moving)):
@@ -45,8 +47,8 @@ def profile(traj: dict, fractions=(0.25, 0.5, 0.75, 1.0)) -> dict:
 
 
 def error_slopes(traj: dict) -> dict:
-    """{axis: (slope, offset)} of the signed final error (score_err_rest) against the command; (nan,
-    mean error) on an axis whose commands are all the same."""
+    """{axis: (slope, offset)} of the signed final error (score_err_rest) against the command, over
+    every scored robot; (nan, mean error) on an axis whose commands are all the same."""
     m = traj["score_moving"]
     xi, err = traj["xis"][m], traj["score_err_rest"][m]
     out = {}
@@ -72,6 +74,7 @@ def main(argv=None) -> int:
             "score_i_rest", "score_err_rest"}
     if need - set(traj):
         raise SystemExit(f"{a.trajectories}: not an `eval single` trajectories file (missing {sorted(need - set(traj))})")
+    print(f"{traj['traj_pose'].shape[0]} robots' trajectories, {int(traj['score_moving'].sum())} scored moves")
     print("T_c (s) | n | mean length m | progress at " + " / ".join(f"{f:g}" for f in a.fractions)
           + " of T_c | at rest")
     for T, g in profile(traj, a.fractions).items():
