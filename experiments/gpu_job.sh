@@ -13,7 +13,7 @@
 #                      ABL_VARY="NAME=v1,v2 .." (each a --vary; ABL_MODE product|zip) instead; ABL_PARAMS="K=V .."
 #                      extra bindings; ABL_INIT=<run.tgz> starts every variant from that packed run (--init_from).
 #                      With ABL_EVAL=<n>, `p2p-mjx eval single --n n` of each variant's export. Hands back one
-#                      archive, ablation.tgz.* (<=15 MB pieces): sweep.json and per variant metrics.csv,
+#                      archive, ablation.tgz.* (<=15 MB pieces): sweep.json and per variant config.json, metrics.csv,
 #                      policy.npz and eval_single/{table.md,metrics.json}; ABL_KEEP="<variant> .." also packs
 #                      the i-th named variant's last checkpoint as keep<i>.tgz.* (a packed run like run.tgz.*:
 #                      cat the pieces for RESUME=, to continue that variant alone; 13 MB each, at most 3 fit)
@@ -77,7 +77,7 @@ if [ "${ABLATION:-0}" = 1 ]; then
   for d in $AB/*/; do
     v=$(basename $d); [ -f $d/config.json ] || continue
     [ -f $d/policy.npz ] || python3 -m p2p_mjx.cli export $d --out $d/policy.npz 2>&1 | quiet
-    for f in metrics.csv policy.npz eval_single/table.md eval_single/metrics.json; do [ -f $d/$f ] && files="$files $v/$f"; done
+    for f in config.json metrics.csv policy.npz eval_single/table.md eval_single/metrics.json; do [ -f $d/$f ] && files="$files $v/$f"; done
     [ -f $d/eval_single/table.md ] && { echo "$v:"; cat $d/eval_single/table.md; }
   done
   # one archive: the tool hands back at most 8 files, at most 2 folders down

@@ -141,7 +141,8 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["ablation.tgz.aa", "keep1.tgz.aa", "keep3.tgz.aa"]
     assert "keep1.tgz = position_log=8 (update 3)" in r.stdout and "no checkpoint in runs/ablation/nosuch" in r.stdout
     with tarfile.open(out / "ablation.tgz.aa") as t:
-        assert sorted(t.getnames()) == ["base/metrics.csv", "base/policy.npz", "position_log=8/metrics.csv",
+        assert sorted(t.getnames()) == ["base/config.json", "base/metrics.csv", "base/policy.npz",
+                                        "position_log=8/config.json", "position_log=8/metrics.csv",
                                         "position_log=8/policy.npz", "sweep.json"]
     with tarfile.open(out / "keep1.tgz.aa") as t:
         assert "position_log=8/checkpoints/3/state" in t.getnames() and "position_log=8/config.json" in t.getnames()
