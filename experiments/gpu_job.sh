@@ -16,7 +16,8 @@
 #                      archive, ablation.tgz.* (<=15 MB pieces): sweep.json and per variant config.json, metrics.csv,
 #                      policy.npz and eval_single/{table.md,metrics.json}; ABL_KEEP="<variant> .." also packs
 #                      the i-th named variant's last checkpoint as keep<i>.tgz.* (a packed run like run.tgz.*:
-#                      cat the pieces for RESUME=, to continue that variant alone; 13 MB each, at most 3 fit)
+#                      cat the pieces for RESUME=, to continue that variant alone; ~13 MB each: a keep that would
+#                      take what comes back past HANDBACK_MIB (62), less 14 without NO_CACHE_TAR=1, is skipped)
 #   TRAIN_MIN=<min>    minutes of training (compile included); 0 = none
 #   NUM_UPDATES=<n>    total updates to reach (default: the run's PPOConfig.num_updates)
 #   GIN=<file>         config of a fresh run (default experiments/configs/fast.gin)
@@ -54,6 +55,7 @@ fi
 if [ "${ABLATION:-0}" = 1 ]; then
   AB=runs/ablation
   if [ -f $AB/sweep.json ]; then AARGS=--resume
+    [ -n "${ABL_INIT:-}${ABL_VARY:-}${ABL_PARAMS:-}${ABL_DROP:-}" ] && echo "note: $AB resumes its saved variants; ABL_INIT/ABL_VARY/ABL_PARAMS/ABL_DROP are ignored"
   else
     AARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.num_envs=${ABL_ENVS:-2048}"
     for kv in ${ABL_PARAMS:-}; do AARGS="$AARGS --gin_param $kv"; done
@@ -82,12 +84,17 @@ if [ "${ABLATION:-0}" = 1 ]; then
   done
   # one archive: the tool hands back at most 8 files, at most 2 folders down
   (cd $AB && tar cz $files) | split -b 15M - $OUT/ablation.tgz.
-  i=0
-  for v in ${ABL_KEEP:-}; do  # each kept variant's last checkpoint as its own packed run, keep<i>.tgz.*
+  # each kept variant's last checkpoint as its own packed run, keep<i>.tgz.*, while what comes back stays
+  # under the tool's 64 MiB (HANDBACK_MIB, default 62; 14 MiB of it held for jaxcache.tgz unless NO_CACHE_TAR=1)
+  room=$(( ${HANDBACK_MIB:-62} * 1048576 )); [ "${NO_CACHE_TAR:-0}" = 1 ] || room=$(( room - 14 * 1048576 )); i=0
+  for v in ${ABL_KEEP:-}; do
     i=$((i + 1)); last=$(ls $AB/$v/checkpoints 2>/dev/null | sort -n | tail -1)
-    if [ -n "$last" ]; then echo "keep$i.tgz = $v (update $last)"
-      (cd $AB && tar cz $v/config.json $v/metrics.csv $v/checkpoints/$last) | split -b 15M - $OUT/keep$i.tgz.
-    else echo "ABL_KEEP: no checkpoint in $AB/$v"; fi
+    [ -n "$last" ] || { echo "ABL_KEEP: no checkpoint in $AB/$v"; continue; }
+    (cd $AB && tar cz $v/config.json $v/metrics.csv $v/checkpoints/$last) > runs/keep.tgz
+    used=$(cat $OUT/* 2>/dev/null | wc -c); size=$(wc -c < runs/keep.tgz)
+    if [ $((used + size)) -le $room ]; then echo "keep$i.tgz = $v (update $last)"; split -b 15M - $OUT/keep$i.tgz. < runs/keep.tgz
+    else echo "ABL_KEEP: $v not packed: $(( (used + size) / 1048576 )) MiB would pass the hand-back limit"; fi
+    rm -f runs/keep.tgz
   done
 fi
 RN=${RUN_NAME:-stage1}; RUN=runs/$RN; ARGS="--gin ${GIN:-experiments/configs/fast.gin} --gin_param PPOConfig.checkpoint_env_state=False"

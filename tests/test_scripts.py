@@ -1,6 +1,7 @@
 """The GPU-machine shell scripts parse (a syntax error would only show on the device, costing a job)."""
 from __future__ import annotations
 
+import os
 import pathlib
 import subprocess
 
@@ -110,7 +111,7 @@ case "$*" in
     for v in base position_log=8; do
       mkdir -p runs/ablation/$v/checkpoints/3
       echo "{}" > runs/ablation/$v/config.json; echo "update" > runs/ablation/$v/metrics.csv
-      echo x > runs/ablation/$v/checkpoints/3/state
+      [ -f runs/ablation/$v/checkpoints/3/state ] || echo x > runs/ablation/$v/checkpoints/3/state
     done
     echo "{}" > runs/ablation/sweep.json ;;
   *" export "*) echo npz > "${@: -1}" ;;
@@ -148,6 +149,18 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
         assert "position_log=8/checkpoints/3/state" in t.getnames() and "position_log=8/config.json" in t.getnames()
     with tarfile.open(out / "keep3.tgz.aa") as t:
         assert "base/checkpoints/3/state" in t.getnames()
+    # a keep that would take what comes back past the hand-back limit is skipped, and said so
+    for f in out.iterdir():
+        f.unlink()
+    (tmp_path / "runs/ablation/base/checkpoints/3/state").write_bytes(os.urandom(3 << 20))  # 3 MiB, incompressible
+    r = _job(tmp_path, PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), ABLATION="1", ABL_KEEP="position_log=8 base",
+             HANDBACK_MIB="16", NO_CACHE_TAR="0")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "note: runs/ablation resumes its saved variants" not in r.stdout  # no ABL_* variables given
+    assert sorted(p.name for p in out.iterdir()) == ["ablation.tgz.aa", "keep1.tgz.aa"]  # 16 - 14 MiB: base is too big
+    assert "ABL_KEEP: base not packed" in r.stdout
+    r = _job(tmp_path, PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), ABLATION="1", ABL_VARY="stop=1")
+    assert "note: runs/ablation resumes its saved variants; ABL_INIT/ABL_VARY" in r.stdout
     # a bad ABL_INIT stops the job before the sweep
     (tmp_path / "runs/ablation/sweep.json").unlink()
     log.unlink()
@@ -158,28 +171,33 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
 
 
 def test_progress_profile_reads_a_slow_walk(tmp_path):
-    """A robot that walks 80 % of the commanded speed along x and stops with the period: progress
-    0.2/0.4/0.6/0.8 at quarter periods and 0.8 at rest, x error -0.2 x command."""
+    """Two robots that walk along x at a constant share of the commanded speed (1.0 over 0.5 m, 0.7 over
+    1 m) and stop with the period: length-weighted progress (0.5 + 0.7) / 1.5 = 0.8 at the period's end
+    and at rest, a quarter of it at each quarter period. A third robot fell (left out, like its
+    errors), and a fourth was scored but its trajectory not kept (eval single keeps the first ones)."""
     import importlib.util
     spec = importlib.util.spec_from_file_location("progress_profile", EXPERIMENTS / "progress_profile.py")
     pp = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(pp)
-    n_t, s, e, rest = 200, 10, 110, 150
-    traj = {"traj_pose": np.zeros((2, n_t, 3), np.float32), "traj_p_end": np.zeros((2, n_t, 2), np.float32),
-            "score_moving": np.array([[True], [True]]), "Ts": np.array([[1.0], [1.0]], np.float32),
-            "score_i_start": np.array([[s], [s]]), "score_i_end": np.array([[e], [e]]),
-            "score_i_rest": np.array([[rest], [rest]]), "xis": np.zeros((2, 1, 3), np.float32),
-            "score_err_rest": np.zeros((2, 1, 3))}
-    for r, length in enumerate((0.5, 1.0)):
-        k = np.arange(n_t)
-        traj["traj_pose"][r, :, 0] = 0.8 * length * np.clip((k - s) / (e - s), 0, 1)
-        traj["traj_p_end"][r, s:e] = (length, 0.0)
+    n_t, s, e, rest, kept, n = 200, 10, 110, 150, 3, 4
+    traj = {"traj_pose": np.zeros((kept, n_t, 3), np.float32), "traj_p_end": np.zeros((kept, n_t, 2), np.float32),
+            "score_moving": np.ones((n, 1), bool), "score_fell": np.array([[False], [False], [True], [False]]),
+            "Ts": np.ones((n, 1), np.float32), "score_i_start": np.full((n, 1), s),
+            "score_i_end": np.full((n, 1), e), "score_i_rest": np.full((n, 1), rest),
+            "xis": np.zeros((n, 1, 3), np.float32), "score_err_rest": np.zeros((n, 1, 3))}
+    k = np.arange(n_t)
+    for r, (length, share) in enumerate(((0.5, 1.0), (1.0, 0.7), (2.0, 0.1), (0.8, 0.75))):
+        if r < kept:
+            traj["traj_pose"][r, :, 0] = share * length * np.clip((k - s) / (e - s), 0, 1)
+            traj["traj_p_end"][r, s:e] = (length, 0.0)
         traj["xis"][r, 0] = (length, 0.0, 0.0)
-        traj["score_err_rest"][r, 0] = (-0.2 * length, 0.0, 0.0)
+        traj["score_err_rest"][r, 0] = ((share - 1.0) * length, 0.0, 0.0)
     g = pp.profile(traj)[1.0]
     assert g["n"] == 2 and g["length"] == pytest.approx(0.75)
     np.testing.assert_allclose(g["progress"], [0.2, 0.4, 0.6, 0.8], atol=1e-6)
     assert g["rest"] == pytest.approx(0.8)
-    slopes = pp.error_slopes(traj)
-    assert slopes["x"] == pytest.approx((-0.2, 0.0), abs=1e-6)
-    assert np.isnan(slopes["y"][0]) and slopes["y"][1] == 0.0  # no spread in the y commands
+    # errors -0, -0.3, -0.2 at commands 0.5, 1, 0.8 (the fallen robot's -1.8 at 2 m left out)
+    slope, offset = pp.error_slopes(traj)["x"]
+    fit = np.polyfit([0.5, 1.0, 0.8], [0.0, -0.3, -0.2], 1)
+    assert (slope, offset) == pytest.approx(tuple(fit), abs=1e-6)
+    assert np.isnan(pp.error_slopes(traj)["y"][0])  # no spread in the y commands
