@@ -86,8 +86,11 @@ def test_toy_sweep_from_a_trained_run_equals_single_runs_from_it():
     out = tmpdir("toy_sweep_init")
     r0 = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=0, seeds=[0, 3], env=env, progress=False,
                            return_state=True, init_from=src)
-    for k in range(2):  # before any update: the source's weights in every row, a fresh counter
+    for k in range(2):  # before any update: the source's weights and Adam moments in every row, a fresh counter
         assert _max_diff(r0.params(k), trained.state.params) == 0.0
+        assert _max_diff(sweep.unstack(r0.state.opt_state, k).inner_state, trained.state.opt_state.inner_state) == 0.0
+        lr = sweep.unstack(r0.state.opt_state, k).hyperparams["learning_rate"]
+        assert float(lr) == pytest.approx(TOY_CFG.learning_rate)  # the sweep's rate, not the source's adapted one
     assert np.asarray(r0.state.update).tolist() == [0, 0]
     r = sweep.train_sweep(EnvConfig(), TOY_CFG, ws, num_updates=3, seeds=[0, 3], env=env, progress=False,
                           return_state=True, run_dir=out, init_from=src)
