@@ -41,6 +41,14 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 export JAX_COMPILATION_CACHE_DIR=$PWD/.jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader; date -u; git log -1 --format=%h 2>/dev/null
 quiet() { grep -v -i "warp\|Delay kernel\|slow_op\|\*\*\*\|very slow"; }
+# unpack_src LABEL ARCHIVE DEST: unpack a packed run into DEST and print its run directory (the <dir>
+# holding config.json) for --init_from; on a bad archive say so (naming LABEL) and fail
+unpack_src() {
+  rm -rf "$3"; mkdir -p "$3"; tar xzf "$2" -C "$3" || return 1
+  local cfg; cfg=$(ls "$3"/*/config.json 2>/dev/null | head -1)
+  [ -n "$cfg" ] || { echo "$1=$2 holds no <dir>/config.json" >&2; return 1; }
+  dirname "$cfg"
+}
 if [ "${BENCH:-0}" = 1 ]; then
   stamp "bench env"
   timeout ${BENCH_TIMEOUT:-280} python3 -m p2p_mjx.cli bench env --num-envs ${BENCH_SIZES:-4096 8192 16384 32768} --steps 20 --out $OUT/bench_env.jsonl 2>&1 | quiet | tail -8
@@ -63,10 +71,8 @@ if [ "${ABLATION:-0}" = 1 ]; then
       for v in $ABL_VARY; do AARGS="$AARGS --vary $v"; done; AARGS="$AARGS --mode ${ABL_MODE:-product}"
     else AARGS="$AARGS --drop ${ABL_DROP:-position_log,velocity,stop,action_filter}"; fi
     if [ -n "${ABL_INIT:-}" ]; then
-      rm -rf runs/abl_init; mkdir -p runs/abl_init; tar xzf "$ABL_INIT" -C runs/abl_init || exit 1
-      src=$(ls runs/abl_init/*/config.json 2>/dev/null | head -1)
-      [ -n "$src" ] || { echo "ABL_INIT=$ABL_INIT holds no <dir>/config.json"; exit 1; }
-      AARGS="$AARGS --init_from $(dirname "$src")"
+      src=$(unpack_src ABL_INIT "$ABL_INIT" runs/abl_init 2>&1) || { echo "$src"; exit 1; }
+      AARGS="$AARGS --init_from $src"
     fi
   fi
   stamp "ablation sweep $AARGS"
@@ -112,10 +118,8 @@ if [ -f $RUN/config.json ]; then ARGS=--resume  # a warm machine still holds the
 elif [ -n "$CARRY" ]; then cat $CARRY/run.tgz.* | unpack_run "$CARRY/run.tgz.*" || exit 1; ARGS=--resume
 elif [ -n "${RESUME:-}" ]; then unpack_run "RESUME=$RESUME" < "$RESUME" || exit 1; ARGS=--resume
 elif [ -n "${INIT:-}" ]; then
-  rm -rf runs/init_$RN; mkdir -p runs/init_$RN; tar xzf "$INIT" -C runs/init_$RN || exit 1
-  src=$(ls runs/init_$RN/*/config.json 2>/dev/null | head -1)
-  [ -n "$src" ] || { echo "INIT=$INIT holds no <dir>/config.json"; exit 1; }
-  ARGS="$ARGS --init_from $(dirname "$src")"; fi
+  src=$(unpack_src INIT "$INIT" runs/init_$RN 2>&1) || { echo "$src"; exit 1; }
+  ARGS="$ARGS --init_from $src"; fi
 [ "$ARGS" = --resume ] && [ -n "${GIN_PARAMS:-}${GIN:-}" ] && echo "note: $RUN resumes with its saved config; GIN/GIN_PARAMS are ignored"
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
   stamp "train $ARGS"

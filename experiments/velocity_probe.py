@@ -4,8 +4,9 @@
     python experiments/velocity_probe.py --policy P.npz [--T 2.7] [--n 4] [--v 0.22 [0.44 ...]]
 
 Commands: forward, backward, left, right (the displacement of v m/s for T s; default 0.22, several
-speeds one after another) and a stand-in-place move (0, 0, 0.3 rad). Prints one line per command; the robots see the training config's noise and
-randomization (the policy's own env config), n robots per command.
+speeds one after another) and a stand-in-place move (0, 0, 0.3 rad). Prints one line per command;
+the robots see the training config's noise and randomization (the policy's own env config), n robots
+per command.
 """
 from __future__ import annotations
 
@@ -49,7 +50,8 @@ def main(argv=None) -> int:
     if any(v <= 0 for v in a.v):
         p.error(f"--v: speeds must be > 0, got {a.v}")
     pol = NumpyPolicy.load(a.policy)
-    for r in (r for v in a.v for r in probe(pol, a.T, a.n, a.seed, v)):
+    rows = [r for v in a.v for r in probe(pol, a.T, a.n, a.seed, v)]
+    for r in rows:
         print(f"command {tuple(round(x, 3) for x in r['command'])}: commanded v ({r['v_cmd'][0]:+.3f}, "
               f"{r['v_cmd'][1]:+.3f}) m/s, mean v ({r['v_mean'][0]:+.3f}, {r['v_mean'][1]:+.3f}), "
               f"std ({r['v_std'][0]:.3f}, {r['v_std'][1]:.3f}), falls {r['fell']:.2f}")

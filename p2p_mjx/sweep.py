@@ -135,8 +135,9 @@ def init_stacked(env, cfg: PPOConfig, mesh, seeds: Sequence[int], init_from=None
     from p2p_mjx import ppo
     from p2p_mjx.train import _init_from
     states = [ppo.init_train_state(env, cfg, mesh, key=jax.random.PRNGKey(int(s))) for s in seeds]
-    if init_from is not None:
-        states = [_init_from(s, pathlib.Path(init_from), env, cfg, mesh) for s in states]
+    if init_from is not None:  # read the source once; every row takes its params, normalizer and Adam state
+        src = _init_from(states[0], pathlib.Path(init_from), env, cfg, mesh)
+        states = [s.replace(params=src.params, normalizer=src.normalizer, opt_state=src.opt_state) for s in states]
     ts = stack([jax.device_get(s) for s in states])
     return jax.device_put(ts, _stacked_shardings(mesh, ts))
 
