@@ -1,16 +1,17 @@
 """Base velocity of a policy under a few fixed commands (MJX, CPU or GPU): the mean over the move
 (what tracking asks for) and the standard deviation (mostly the gait's sway), per axis.
 
-    python experiments/velocity_probe.py --policy P.npz [--T 2.7] [--n 4] [--v 0.22 [0.44 ...]]
+    python experiments/velocity_probe.py --policy P.npz [--T 2.7] [--n 4] [--v 0.22 [0.44 ...]] [--clean]
 
 Commands: forward, backward, left, right (the displacement of v m/s for T s; default 0.22, several
 speeds one after another) and a stand-in-place move (0, 0, 0.3 rad). Prints one line per command;
-the robots see the training config's noise and randomization (the policy's own env config), n robots
-per command.
+the robots see the training config's noise and randomization (the policy's own env config), or
+neither with --clean (is a bias the policy's, or the randomization's?), n robots per command.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 
@@ -19,8 +20,11 @@ from p2p_mjx.deploy import policy_env_config
 from p2p_mjx.policy_np import NumpyPolicy
 
 
-def probe(pol, T: float, n: int, seed: int = 0, v: float = 0.22) -> list[dict]:
+def probe(pol, T: float, n: int, seed: int = 0, v: float = 0.22, clean: bool = False) -> list[dict]:
     cfg = policy_env_config(pol)
+    if clean:
+        cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, enabled=False),
+                                  randomization=dataclasses.replace(cfg.randomization, enabled=False))
     cmds = [(v * T, 0, 0), (-v * T, 0, 0), (0, v * T, 0), (0, -v * T, 0), (0, 0, 0.3)]
     k = len(cmds) * n
     xis = np.zeros((k, E.SCRIPT_LEN, 3), np.float32)
@@ -46,11 +50,12 @@ def main(argv=None) -> int:
     p.add_argument("--n", type=int, default=4, help="robots per command")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--v", type=float, nargs="+", default=[0.22], help="commanded speed(s), m/s")
+    p.add_argument("--clean", action="store_true", help="observation/action noise and randomization off")
     a = p.parse_args(argv)
     if any(v <= 0 for v in a.v):
         p.error(f"--v: speeds must be > 0, got {a.v}")
     pol = NumpyPolicy.load(a.policy)
-    rows = [r for v in a.v for r in probe(pol, a.T, a.n, a.seed, v)]
+    rows = [r for v in a.v for r in probe(pol, a.T, a.n, a.seed, v, a.clean)]
     for r in rows:
         print(f"command {tuple(round(x, 3) for x in r['command'])}: commanded v ({r['v_cmd'][0]:+.3f}, "
               f"{r['v_cmd'][1]:+.3f}) m/s, mean v ({r['v_mean'][0]:+.3f}, {r['v_mean'][1]:+.3f}), "
