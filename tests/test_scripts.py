@@ -201,3 +201,37 @@ def test_progress_profile_reads_a_slow_walk(tmp_path):
     fit = np.polyfit([0.5, 1.0, 0.8], [0.0, -0.3, -0.2], 1)
     assert (slope, offset) == pytest.approx(tuple(fit), abs=1e-6)
     assert np.isnan(pp.error_slopes(traj)["y"][0])  # no spread in the y commands
+
+
+def test_command_gain_probe_summary():
+    """Two robots, the move's period ending at step 14 for both: one 0.9 s move of 1 m along x that
+    covers 0.6 m, one 1.8 s move of 0.5 m to the robot's left started facing +y (yaw pi/2, so the
+    world displacement is -x) that covers 0.25 m. Rewards: 1.0 and 0.5 per moving step (steps 5-14),
+    split 0.2 / 0.5 / 0.3 into a tracking, a gait and another term; the second robot falls later."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("command_gain_probe", EXPERIMENTS / "command_gain_probe.py")
+    cg = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cg)
+    n_t, stand, end = 20, 5, 14
+    k = np.arange(n_t)
+    ramp = np.clip((k - (stand - 1)) / (end - (stand - 1)), 0, 1)
+    pos = np.zeros((2, n_t, 2))
+    pos[0, :, 0], pos[1, :, 0] = 0.6 * ramp, -0.25 * ramp
+    quat = np.zeros((2, n_t, 4))
+    quat[0, :, 0] = 1.0
+    quat[1, :, 0], quat[1, :, 3] = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    count = np.zeros((2, n_t)); count[:, end] = 1
+    total = np.where(k[None] >= stand, np.array([[1.0], [0.5]]), 7.0)  # 7 while standing: must not count
+    L = {"move_end/count": count, "move_end/position": count * np.array([[0.4], [0.25]]),
+         "move_end/heading": count * np.array([[0.05], [0.1]]), "standing": np.broadcast_to(k < stand, (2, n_t)) * 1.0,
+         "fell": np.zeros((2, n_t)), "pos": pos, "quat": quat, "total": total,
+         "terms": {"position": 0.2 * total, "contact_pattern": 0.5 * total, "torque": 0.3 * total}}
+    L["fell"][1, 18] = 1
+    xis = np.array([[1.0, 0.0, 0.0], [0.0, 0.5, 0.0]], np.float32)
+    s = cg.summarize(L, xis, np.array([0.9, 1.8], np.float32), stand)
+    assert s["reward_total"] == pytest.approx(0.75)  # (10 x 1 + 10 x 0.5) / 20
+    assert (s["reward_tracking"], s["reward_gait"], s["reward_other"]) == pytest.approx((0.15, 0.375, 0.225))
+    assert s["fell"] == pytest.approx(0.5)
+    assert s["0.9"] == pytest.approx({"position": 0.4, "heading": 0.05, "progress": 0.6})
+    assert s["1.8"] == pytest.approx({"position": 0.25, "heading": 0.1, "progress": 0.5})
+    assert np.isnan(s["3.6"]["position"])

@@ -1,0 +1,132 @@
+"""Does the reward prefer the robot that reaches its target? Over-command the policy and score it
+against the real target (MJX, CPU or GPU).
+
+    python experiments/command_gain_probe.py --policy P.npz [--gains 1.0 1.3 1.6] [--heading_gain 1.0]
+        [--n 16] [--seed 0]
+
+A policy that covers a fraction f < 1 of each commanded displacement can be made to cover more by
+showing it g x the displacement (the xy parts of its command observations xi0, xi1 scaled by g in
+every history frame, their heading parts by --heading_gain) while the env keeps the true command: targets, rewards and errors stay those of the true
+move. For each g this prints the error when the move's period ends, the progress along the
+commanded displacement, and the mean reward per moving step (total and by group of terms). If a
+gain lowers the error *and* raises the reward, the reward already prefers the accurate walker and the
+policy sits in a local optimum; if it lowers the error but also the reward, the weights themselves
+favour the short stride. A diagnostic only: an over-commanded policy is not the policy's accuracy.
+
+Moves: n per duration group (0.9, 1.8, 2.7, 3.6 s), velocities drawn from the training ranges (the
+policy's own command config), seed-fixed; noise and randomization off (analysis.deterministic).
+"""
+from __future__ import annotations
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from p2p_mjx import analysis, rewards
+from p2p_mjx import observations as obs_lib
+from p2p_mjx.config import EnvConfig
+from p2p_mjx.deploy import load_policy, policy_env_config
+from p2p_mjx.env import P2PEnv
+from p2p_mjx.evaluate import jax_policy
+
+GROUPS = (0.9, 1.8, 2.7, 3.6)
+TRACKING = ("position", "position_log", "position_coarse", "velocity", "velocity_coarse", "heading", "yaw_rate")
+GAIT = ("contact_pattern", "swing_height", "swing_vz", "swing_vxy", "vleg_symmetry", "vleg_progress", "hip_default")
+# s*xi0 = frame[4:7], s*xi1 = frame[7:10] (observations.ACTOR_LAYOUT: u = 4 clocks, xi0, xi1; (px, py, th))
+XY, TH = np.array([4, 5, 7, 8]), np.array([6, 9])
+
+
+def sample_moves(cfg: EnvConfig, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    c, rng = cfg.commands, np.random.default_rng(seed)
+    T = np.repeat(np.asarray(GROUPS, np.float32), n)
+    v = np.stack([rng.uniform(*c.vx_range, T.size), rng.uniform(*c.vy_range, T.size),
+                  rng.uniform(*c.wz_range, T.size)], axis=1)
+    return (v * T[:, None]).astype(np.float32), T
+
+
+def make_run(env: P2PEnv, pol, n_steps: int, stand_s: float = 0.9):
+    """jit(vmap(run(key, xi, T, gain))): stand, one move, stand; per-step logs of one robot."""
+    f, w = jax_policy(pol), {k: jnp.float32(v) for k, v in dict(env.default_weights()).items()}
+
+    def run(key, xi, T, g, g_th):
+        s = env.reset(key)
+        s = s.replace(cmd=s.cmd.replace(xi0=jnp.zeros(3), T0=jnp.float32(stand_s), k_timer=jnp.int32(0),
+                                        k_move=jnp.int32(0)))
+        s = env.set_script(s, jnp.stack([xi, jnp.zeros(3)]), jnp.stack([T, jnp.float32(0.9)]))
+
+        def body(s, _):
+            o = s.obs["state"].reshape(obs_lib.ACTOR_FRAMES, obs_lib.ACTOR_DIM)
+            a = f(o.at[:, XY].multiply(g).at[:, TH].multiply(g_th).reshape(-1))
+            s = env.step(s, a, w)
+            out = {k: s.metrics[k] for k in ("move_end/count", "move_end/position", "move_end/heading",
+                                              "standing", "fell")}
+            out["terms"] = {k: s.metrics[f"reward/{k}"] for k in rewards.REWARDS}
+            out["total"], out["pos"], out["quat"] = s.reward, s.data.qpos[:2], s.data.qpos[3:7]
+            return s, out
+
+        return jax.lax.scan(body, s, None, length=n_steps)[1]
+
+    return jax.jit(jax.vmap(run, in_axes=(0, 0, 0, None, None)))
+
+
+def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict:
+    end = np.argmax(L["move_end/count"] > 0.5, axis=1)  # the step the move's period ended
+    i = np.arange(len(T))
+    pos_err, head_err = L["move_end/position"][i, end], L["move_end/heading"][i, end]
+    start, stop = L["pos"][i, stand_steps - 1], L["pos"][i, end]
+    w, x, y, z = L["quat"][i, stand_steps - 1].T  # the start yaw (the command is in that frame)
+    yaw0 = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    d_cmd = np.stack([np.cos(yaw0) * xis[:, 0] - np.sin(yaw0) * xis[:, 1],
+                      np.sin(yaw0) * xis[:, 0] + np.cos(yaw0) * xis[:, 1]], axis=1)
+    dist = np.linalg.norm(d_cmd, axis=1)
+    progress = np.sum((stop - start) * d_cmd, axis=1) / np.maximum(dist, 1e-6) ** 2
+    moving = (L["standing"] < 0.5) & (np.arange(L["total"].shape[1])[None] <= end[:, None])
+    per_step = lambda x: float(np.sum(x * moving) / np.sum(moving))
+    groups = {"tracking": TRACKING, "gait": GAIT}
+    out = {"fell": float(np.mean(L["fell"].max(axis=1) > 0.5)), "reward_total": per_step(L["total"]),
+           **{f"reward_{g}": per_step(sum(L["terms"][k] for k in ks if k in L["terms"])) for g, ks in groups.items()}}
+    out["reward_other"] = per_step(sum(v for k, v in L["terms"].items()
+                                       if k not in TRACKING + GAIT))
+    for Tg in GROUPS:
+        m = np.isclose(T, Tg)
+        if not m.any():
+            out[f"{Tg}"] = {"position": np.nan, "heading": np.nan, "progress": np.nan}
+            continue
+        out[f"{Tg}"] = {"position": float(pos_err[m].mean()), "heading": float(head_err[m].mean()),
+                        "progress": float(np.sum(progress[m] * dist[m]) / np.sum(dist[m]))}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", required=True)
+    p.add_argument("--gains", type=float, nargs="+", default=[1.0, 1.3, 1.6])
+    p.add_argument("--heading_gain", type=float, default=1.0, help="the same for the heading command")
+    p.add_argument("--n", type=int, default=16, help="moves per duration group")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    if a.n <= 0 or a.heading_gain <= 0 or any(g <= 0 for g in a.gains):
+        p.error("--n, --heading_gain and every --gains value must be > 0")
+    pol = load_policy(a.policy)
+    cfg = analysis.deterministic(policy_env_config(pol))
+    env = P2PEnv(cfg, script_len=2)
+    xis, T = sample_moves(cfg, a.n, a.seed)
+    stand = int(round(0.9 / env.dt))
+    run = make_run(env, pol, n_steps=stand + int(round(max(GROUPS) / env.dt)) + 10)
+    keys = jax.random.split(jax.random.PRNGKey(a.seed), len(T))
+    print(f"{len(T)} moves, xy gains {a.gains}, heading gain {a.heading_gain}; error / progress when the period ends; reward per moving step")
+    for g in a.gains:
+        L = jax.device_get(run(keys, jnp.asarray(xis), jnp.asarray(T), jnp.float32(g),
+                                 jnp.float32(a.heading_gain)))
+        s = summarize(L, xis, T, stand)
+        per = "  ".join(f"{Tg}s {s[str(Tg)]['position']:.3f} m {s[str(Tg)]['heading']:.3f} rad "
+                        f"prog {s[str(Tg)]['progress']:.2f}" for Tg in GROUPS)
+        print(f"gain {g:.2f}: {per} | reward {s['reward_total']:.4f} (tracking {s['reward_tracking']:.4f}, "
+              f"gait {s['reward_gait']:.4f}, other {s['reward_other']:.4f}) | fell {s['fell']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
