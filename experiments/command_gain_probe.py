@@ -2,7 +2,7 @@
 against the real target (MJX, CPU or GPU).
 
     python experiments/command_gain_probe.py --policy P.npz [--gains 1.0 1.3 1.6] [--heading_gain 1.0]
-        [--n 16] [--seed 0]
+        [--n 16] [--seed 0] [--rescore position=8,position_log=8 velocity=12 ...]
 
 A policy that covers a fraction f < 1 of each commanded displacement can be made to cover more by
 showing it g x the displacement (the xy parts of its command observations xi0, xi1 scaled by g in
@@ -11,7 +11,9 @@ move. For each g this prints the error when the move's period ends, the progress
 commanded displacement, and the mean reward per moving step (total and by group of terms). If a
 gain lowers the error *and* raises the reward, the reward already prefers the accurate walker and the
 policy sits in a local optimum; if it lowers the error but also the reward, the weights themselves
-favour the short stride. A diagnostic only: an over-commanded policy is not the policy's accuracy.
+favour the short stride. `--rescore` scores the same rollouts under other reward weights (each a
+comma-separated list of NAME=VALUE changes to the policy's own weights; no new rollouts): which
+weights would make arriving pay? A diagnostic only: an over-commanded policy is not the policy's accuracy.
 
 Moves: n per duration group (0.9, 1.8, 2.7, 3.6 s), velocities drawn from the training ranges (the
 policy's own command config), seed-fixed; noise and randomization off (analysis.deterministic).
@@ -59,16 +61,32 @@ def make_run(env: P2PEnv, pol, n_steps: int, stand_s: float = 0.9):
         def body(s, _):
             o = s.obs["state"].reshape(obs_lib.ACTOR_FRAMES, obs_lib.ACTOR_DIM)
             a = f(o.at[:, XY].multiply(g).at[:, TH].multiply(g_th).reshape(-1))
-            s = env.step(s, a, w)
+            s, ctx = env.step_with_context(s, a, w)
             out = {k: s.metrics[k] for k in ("move_end/count", "move_end/position", "move_end/heading",
                                               "standing", "fell")}
             out["terms"] = {k: s.metrics[f"reward/{k}"] for k in rewards.REWARDS}
             out["total"], out["pos"], out["quat"] = s.reward, s.data.qpos[:2], s.data.qpos[3:7]
+            out["ctx"] = ctx
             return s, out
 
         return jax.lax.scan(body, s, None, length=n_steps)[1]
 
     return jax.jit(jax.vmap(run, in_axes=(0, 0, 0, None, None)))
+
+
+def parse_rescore(spec: str, base: dict) -> dict:
+    """'a=1,b=2' -> base with a, b replaced; unknown names and bad values are errors."""
+    w = dict(base)
+    for kv in spec.split(","):
+        name, sep, val = kv.partition("=")
+        if not sep or name not in base:
+            raise ValueError(f"--rescore {spec!r}: expected NAME=VALUE pairs of reward terms, got {kv!r}")
+        w[name] = float(val)
+    return w
+
+
+# per-term rewards of a logged rollout (robots x steps) under other weights: weights are data, one compile
+_rescore = jax.jit(jax.vmap(jax.vmap(lambda c, w, dt: rewards.compute(c, w, dt)[0], (0, None, None)), (0, None, None)))
 
 
 def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict:
@@ -106,25 +124,41 @@ def main(argv=None) -> int:
     p.add_argument("--heading_gain", type=float, default=1.0, help="the same for the heading command")
     p.add_argument("--n", type=int, default=16, help="moves per duration group")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rescore", nargs="*", default=[], metavar="NAME=V,..",
+                   help="other reward weights to score the same rollouts with")
     a = p.parse_args(argv)
     if a.n <= 0 or a.heading_gain <= 0 or any(g <= 0 for g in a.gains):
         p.error("--n, --heading_gain and every --gains value must be > 0")
     pol = load_policy(a.policy)
     cfg = analysis.deterministic(policy_env_config(pol))
     env = P2PEnv(cfg, script_len=2)
+    base = {k: float(v) for k, v in dict(env.default_weights()).items()}
+    try:
+        alt = {r: parse_rescore(r, base) for r in a.rescore}
+    except ValueError as e:
+        p.error(str(e))
+    rescored = {r: [] for r in alt}
     xis, T = sample_moves(cfg, a.n, a.seed)
     stand = int(round(0.9 / env.dt))
     run = make_run(env, pol, n_steps=stand + int(round(max(GROUPS) / env.dt)) + 10)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), len(T))
     print(f"{len(T)} moves, xy gains {a.gains}, heading gain {a.heading_gain}; error / progress when the period ends; reward per moving step")
     for g in a.gains:
-        L = jax.device_get(run(keys, jnp.asarray(xis), jnp.asarray(T), jnp.float32(g),
-                                 jnp.float32(a.heading_gain)))
+        out = run(keys, jnp.asarray(xis), jnp.asarray(T), jnp.float32(g), jnp.float32(a.heading_gain))
+        ctx = out.pop("ctx")
+        L = jax.device_get(out)
         s = summarize(L, xis, T, stand)
+        for r, w in alt.items():  # the same mask as summarize's reward_total
+            L2 = {**L, "total": np.asarray(_rescore(ctx, {k: jnp.float32(v) for k, v in w.items()},
+                                                    jnp.float32(env.dt)))}
+            rescored[r].append((g, summarize(L2, xis, T, stand)["reward_total"]))
         per = "  ".join(f"{Tg}s {s[str(Tg)]['position']:.3f} m {s[str(Tg)]['heading']:.3f} rad "
                         f"prog {s[str(Tg)]['progress']:.2f}" for Tg in GROUPS)
         print(f"gain {g:.2f}: {per} | reward {s['reward_total']:.4f} (tracking {s['reward_tracking']:.4f}, "
               f"gait {s['reward_gait']:.4f}, other {s['reward_other']:.4f}) | fell {s['fell']:.2f}")
+    for r, rows in rescored.items():
+        r0 = rows[0][1]
+        print(f"rescored {r}: " + "  ".join(f"gain {g:.2f} {v:.4f} ({100 * (v / r0 - 1):+.1f} %)" for g, v in rows))
     return 0
 
 
