@@ -6,14 +6,16 @@ against the real target (MJX, CPU or GPU).
 
 A policy that covers a fraction f < 1 of each commanded displacement can be made to cover more by
 showing it g x the displacement (the xy parts of its command observations xi0, xi1 scaled by g in
-every history frame, their heading parts by --heading_gain) while the env keeps the true command: targets, rewards and errors stay those of the true
-move. For each g this prints the error when the move's period ends, the progress along the
-commanded displacement, and the mean reward per moving step (total and by group of terms). If a
-gain lowers the error *and* raises the reward, the reward already prefers the accurate walker and the
-policy sits in a local optimum; if it lowers the error but also the reward, the weights themselves
-favour the short stride. `--rescore` scores the same rollouts under other reward weights (each a
-comma-separated list of NAME=VALUE changes to the policy's own weights; no new rollouts): which
-weights would make arriving pay? A diagnostic only: an over-commanded policy is not the policy's accuracy.
+every history frame, their heading parts by --heading_gain) while the env keeps the true command:
+targets, rewards and errors stay those of the true move. For each g this prints the error when the
+move's period ends, the progress along the commanded displacement, and the mean reward per moving
+step (total and by group of terms). If a gain lowers the error *and* raises the reward, the reward
+already prefers the accurate walker and the policy sits in a local optimum; if it lowers the error
+but also the reward, the weights themselves favour the short stride. `--rescore` scores the same
+rollouts under other reward weights (each a comma-separated list of NAME=VALUE changes to the
+policy's own weights; no new rollouts) and prints each gain's reward relative to the first gain's:
+which weights would make arriving pay? A diagnostic only: an over-commanded policy is not the
+policy's accuracy.
 
 Moves: n per duration group (0.9, 1.8, 2.7, 3.6 s), velocities drawn from the training ranges (the
 policy's own command config), seed-fixed; noise and randomization off (analysis.deterministic).
@@ -27,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from p2p_mjx import analysis, rewards
-from p2p_mjx import observations as obs_lib
+from p2p_mjx import observations as obs_lib  # the actor frame layout
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.deploy import load_policy, policy_env_config
 from p2p_mjx.env import P2PEnv
@@ -49,7 +51,8 @@ def sample_moves(cfg: EnvConfig, n: int, seed: int) -> tuple[np.ndarray, np.ndar
 
 
 def make_run(env: P2PEnv, pol, n_steps: int, stand_s: float = 0.9):
-    """jit(vmap(run(key, xi, T, gain))): stand, one move, stand; per-step logs of one robot."""
+    """jit(vmap(run(key, xi, T, g_xy, g_heading))) over robots (gains shared): stand, one move, stand;
+    per-step logs, the reward context included (for rescoring)."""
     f, w = jax_policy(pol), {k: jnp.float32(v) for k, v in dict(env.default_weights()).items()}
 
     def run(key, xi, T, g, g_th):
@@ -79,9 +82,13 @@ def parse_rescore(spec: str, base: dict) -> dict:
     w = dict(base)
     for kv in spec.split(","):
         name, sep, val = kv.partition("=")
-        if not sep or name not in base:
-            raise ValueError(f"--rescore {spec!r}: expected NAME=VALUE pairs of reward terms, got {kv!r}")
-        w[name] = float(val)
+        try:
+            if not sep or name not in base:
+                raise ValueError
+            w[name] = float(val)
+        except ValueError:
+            raise ValueError(f"--rescore {spec!r}: expected NAME=VALUE pairs of reward terms and numbers, "
+                             f"got {kv!r}") from None
     return w
 
 
@@ -142,7 +149,8 @@ def main(argv=None) -> int:
     stand = int(round(0.9 / env.dt))
     run = make_run(env, pol, n_steps=stand + int(round(max(GROUPS) / env.dt)) + 10)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), len(T))
-    print(f"{len(T)} moves, xy gains {a.gains}, heading gain {a.heading_gain}; error / progress when the period ends; reward per moving step")
+    print(f"{len(T)} moves, xy gains {a.gains}, heading gain {a.heading_gain}; error / progress when the "
+          "period ends; reward per moving step")
     for g in a.gains:
         out = run(keys, jnp.asarray(xis), jnp.asarray(T), jnp.float32(g), jnp.float32(a.heading_gain))
         ctx = out.pop("ctx")
@@ -157,7 +165,7 @@ def main(argv=None) -> int:
         print(f"gain {g:.2f}: {per} | reward {s['reward_total']:.4f} (tracking {s['reward_tracking']:.4f}, "
               f"gait {s['reward_gait']:.4f}, other {s['reward_other']:.4f}) | fell {s['fell']:.2f}")
     for r, rows in rescored.items():
-        r0 = rows[0][1]
+        r0 = rows[0][1]  # relative to the first gain's reward under the same weights
         print(f"rescored {r}: " + "  ".join(f"gain {g:.2f} {v:.4f} ({100 * (v / r0 - 1):+.1f} %)" for g, v in rows))
     return 0
 

@@ -235,3 +235,8 @@ def test_command_gain_probe_summary():
     assert s["0.9"] == pytest.approx({"position": 0.4, "heading": 0.05, "progress": 0.6})
     assert s["1.8"] == pytest.approx({"position": 0.25, "heading": 0.1, "progress": 0.5})
     assert np.isnan(s["3.6"]["position"])
+    base = {"position": 4.0, "velocity": 6.0}
+    assert cg.parse_rescore("position=8,velocity=0.5", base) == {"position": 8.0, "velocity": 0.5}
+    for bad in ("bogus=1", "position", "position=x"):
+        with pytest.raises(ValueError, match="--rescore"):
+            cg.parse_rescore(bad, base)
