@@ -28,14 +28,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from p2p_mjx import analysis, rewards
+from p2p_mjx import analysis, geometry, rewards
 from p2p_mjx import observations as obs_lib  # the actor frame layout
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.deploy import load_policy, policy_env_config
 from p2p_mjx.env import P2PEnv
-from p2p_mjx.evaluate import jax_policy
+from p2p_mjx.evaluate import DURATIONS as GROUPS, jax_policy
 
-GROUPS = (0.9, 1.8, 2.7, 3.6)
 TRACKING = ("position", "position_log", "position_coarse", "velocity", "velocity_coarse", "heading", "yaw_rate")
 GAIT = ("contact_pattern", "swing_height", "swing_vz", "swing_vxy", "vleg_symmetry", "vleg_progress", "hip_default")
 # s*xi0 = frame[4:7], s*xi1 = frame[7:10] (observations.ACTOR_LAYOUT: u = 4 clocks, xi0, xi1; (px, py, th))
@@ -56,10 +55,7 @@ def make_run(env: P2PEnv, pol, n_steps: int, stand_s: float = 0.9):
     f, w = jax_policy(pol), {k: jnp.float32(v) for k, v in dict(env.default_weights()).items()}
 
     def run(key, xi, T, g, g_th):
-        s = env.reset(key)
-        s = s.replace(cmd=s.cmd.replace(xi0=jnp.zeros(3), T0=jnp.float32(stand_s), k_timer=jnp.int32(0),
-                                        k_move=jnp.int32(0)))
-        s = env.set_script(s, jnp.stack([xi, jnp.zeros(3)]), jnp.stack([T, jnp.float32(0.9)]))
+        s = analysis.scripted_start(env, key, jnp.stack([xi, jnp.zeros(3)]), jnp.stack([T, jnp.float32(0.9)]), stand_s)
 
         def body(s, _):
             o = s.obs["state"].reshape(obs_lib.ACTOR_FRAMES, obs_lib.ACTOR_DIM)
@@ -92,8 +88,8 @@ def parse_rescore(spec: str, base: dict) -> dict:
     return w
 
 
-# per-term rewards of a logged rollout (robots x steps) under other weights: weights are data, one compile
-_rescore = jax.jit(jax.vmap(jax.vmap(lambda c, w, dt: rewards.compute(c, w, dt)[0], (0, None, None)), (0, None, None)))
+# analysis.recompute's function (over steps) vmapped over robots: weights are data, one compile
+_rescore = jax.jit(jax.vmap(analysis.recompute_fn(), (0, None, None)))
 
 
 def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict:
@@ -101,8 +97,7 @@ def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict
     i = np.arange(len(T))
     pos_err, head_err = L["move_end/position"][i, end], L["move_end/heading"][i, end]
     start, stop = L["pos"][i, stand_steps - 1], L["pos"][i, end]
-    w, x, y, z = L["quat"][i, stand_steps - 1].T  # the start yaw (the command is in that frame)
-    yaw0 = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw0 = geometry.yaw_of_mat(geometry.quat_to_mat(L["quat"][i, stand_steps - 1]))  # the command's frame
     d_cmd = np.stack([np.cos(yaw0) * xis[:, 0] - np.sin(yaw0) * xis[:, 1],
                       np.sin(yaw0) * xis[:, 0] + np.cos(yaw0) * xis[:, 1]], axis=1)
     dist = np.linalg.norm(d_cmd, axis=1)
@@ -158,7 +153,7 @@ def main(argv=None) -> int:
         s = summarize(L, xis, T, stand)
         for r, w in alt.items():  # the same mask as summarize's reward_total
             L2 = {**L, "total": np.asarray(_rescore(ctx, {k: jnp.float32(v) for k, v in w.items()},
-                                                    jnp.float32(env.dt)))}
+                                                    jnp.float32(env.dt))[0])}
             rescored[r].append((g, summarize(L2, xis, T, stand)["reward_total"]))
         per = "  ".join(f"{Tg}s {s[str(Tg)]['position']:.3f} m {s[str(Tg)]['heading']:.3f} rad "
                         f"prog {s[str(Tg)]['progress']:.2f}" for Tg in GROUPS)

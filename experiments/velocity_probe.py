@@ -11,11 +11,11 @@ neither with --clean (is a bias the policy's, or the randomization's?), n robots
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import numpy as np
 
 from p2p_mjx import evaluate as E
+from p2p_mjx.analysis import deterministic
 from p2p_mjx.deploy import policy_env_config
 from p2p_mjx.policy_np import NumpyPolicy
 
@@ -23,8 +23,7 @@ from p2p_mjx.policy_np import NumpyPolicy
 def probe(pol, T: float, n: int, seed: int = 0, v: float = 0.22, clean: bool = False) -> list[dict]:
     cfg = policy_env_config(pol)
     if clean:
-        cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, enabled=False),
-                                  randomization=dataclasses.replace(cfg.randomization, enabled=False))
+        cfg = deterministic(cfg)
     cmds = [(v * T, 0, 0), (-v * T, 0, 0), (0, v * T, 0), (0, -v * T, 0), (0, 0, 0.3)]
     k = len(cmds) * n
     xis = np.zeros((k, E.SCRIPT_LEN, 3), np.float32)

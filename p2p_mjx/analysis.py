@@ -95,14 +95,19 @@ def script(moves: Sequence[Sequence[float]], durations: Sequence[float], length:
     return xs, ts
 
 
+def scripted_start(env, key, xis, durations, stand_s: float = 0.9):
+    """A reset robot that stands `stand_s` (its first period, clocks at 0), then walks the script."""
+    s = env.reset(key)
+    cmd = s.cmd.replace(xi0=jnp.zeros(3), T0=jnp.float32(stand_s), k_timer=jnp.int32(0), k_move=jnp.int32(0))
+    return env.set_script(s.replace(cmd=cmd), xis, durations)
+
+
 def make_rollout(env, policy_fn: Callable, n_steps: int, stand_s: float = 0.9):
     """Jitted `f(key, xis, durations, weights) -> per-step logs`: the robot stands `stand_s`, then
     walks the script (env.set_script), no resets. One compile per (env, policy_fn, n_steps)."""
 
     def run(key, xis, durations, weights):
-        s = env.reset(key)
-        cmd = s.cmd.replace(xi0=jnp.zeros(3), T0=jnp.float32(stand_s), k_timer=jnp.int32(0), k_move=jnp.int32(0))
-        s = env.set_script(s.replace(cmd=cmd), xis, durations)
+        s = scripted_start(env, key, xis, durations, stand_s)
 
         def body(s, _):
             s, ctx = env.step_with_context(s, policy_fn(s.obs["state"]), weights)
