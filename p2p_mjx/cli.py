@@ -14,6 +14,7 @@ import sys
 COMMANDS = {
     "train": ("p2p_mjx.train_cli", "train a policy with PPO (gin-configured, resumable)"),
     "sweep": ("p2p_mjx.sweep_cli", "train K reward-weight variants in one vmapped program"),
+    "sweep-report": ("p2p_mjx.sweep_report", "a sweep's variants side by side: markdown table + PNG curves"),
     "export": ("p2p_mjx.export", "export a run's actor to a standalone .npz policy"),
     "plot": ("p2p_mjx.plotting", "plot a run's learning curves to PNG"),
     "eval": ("p2p_mjx.eval_cli", "evaluate a policy with the paper's protocols (MJX)"),

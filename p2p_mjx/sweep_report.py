@@ -1,0 +1,116 @@
+"""`p2p-mjx sweep-report SWEEP_DIR --out DIR`: one sweep's variants side by side, from its files only.
+
+Writes DIR/report.md (what each variant changed, its training-time tracking metrics averaged over the
+last `--last` logged updates, and its single point-to-point evaluation where `<variant>/eval_single/
+metrics.json` exists: `p2p-mjx eval single` of the variant's export, or `sweep.evaluate_sweep`),
+DIR/curves.png (learning curves, one line per variant) and, with evaluations, DIR/errors.png. Nothing
+is simulated here. Reward totals are not compared: every variant scores with its own weights.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+
+# training-time metrics that mean the same under any reward weights (metrics.csv columns)
+TRACKING = (("move_end/position", "period-end position error (m)"),
+            ("move_end/heading", "period-end heading error (rad)"),
+            ("move_end/progress", "share of the commanded distance covered"),
+            ("fell", "falls per robot-step"))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sweep_dir", help="a `p2p-mjx sweep` directory (sweep.json + one folder per variant)")
+    p.add_argument("--out", required=True, help="folder for report.md, curves.png and errors.png")
+    p.add_argument("--last", type=int, default=5, help="training metrics: mean over this many last logged updates")
+    p.add_argument("--title", default="Reward ablation", help="report.md's heading")
+
+
+def run(args) -> int:
+    md = write_report(args.sweep_dir, args.out, last=args.last, title=args.title)
+    print(f"wrote {md}")
+    return 0
+
+
+def _fmt(x) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.4g}"
+
+
+def training_summary(histories: dict, last: int = 5) -> dict:
+    """name -> {updates, env_steps, and each TRACKING metric's mean over the last `last` rows}."""
+    if last < 1:
+        from p2p_mjx.errors import UserError
+        raise UserError(f"--last must be >= 1 (got {last})")
+    out = {}
+    for name, rows in histories.items():
+        tail = rows[-last:]
+        s = {"updates": rows[-1]["update"] if rows else None, "env_steps": rows[-1]["env_steps"] if rows else None}
+        for k, _ in TRACKING:
+            vals = [r[k] for r in tail if k in r and np.isfinite(r[k])]
+            s[k] = float(np.mean(vals)) if vals else None
+        out[name] = s
+    return out
+
+
+def read_evals(sweep: dict) -> dict:
+    """name -> the variant's eval_single/metrics.json (variants without one are left out)."""
+    out = {}
+    for v in sweep["variants"]:
+        p = pathlib.Path(v["dir"]) / "eval_single" / "metrics.json"
+        if p.is_file():
+            out[v["name"]] = json.loads(p.read_text())
+    return out
+
+
+def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablation") -> pathlib.Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from p2p_mjx import analysis, sweep
+    d = sweep.read_sweep(sweep_dir)
+    hist = sweep.read_histories(sweep_dir)
+    summ = training_summary(hist, last)
+    evals = read_evals(d)
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    lines = [f"# {title}", "", f"Sweep `{sweep_dir}`: {len(d['variants'])} variants trained in one program, "
+             f"update {d['update']} of {d['num_updates']}.", "",
+             f"Training-time tracking (mean of the last {last} logged updates; the same measures under every "
+             "variant's weights):", "",
+             "| variant | changed | seed | updates | env steps | " + " | ".join(k for k, _ in TRACKING) + " |",
+             "|---|---|---|---|---|" + "---|" * len(TRACKING)]
+    for v in d["variants"]:
+        s = summ.get(v["name"], {})
+        changed = ", ".join(f"{k}={x:g}" for k, x in (v.get("changed") or {}).items()) or "(base)"
+        if v.get("diverged_at") is not None:
+            changed += f" (diverged at update {v['diverged_at']})"
+        lines.append(f"| {v['name']} | {changed} | {v['seed']} | {_fmt(s.get('updates'))} | {_fmt(s.get('env_steps'))} | "
+                     + " | ".join(_fmt(s.get(k)) for k, _ in TRACKING) + " |")
+    lines += ["", "![learning curves](curves.png)", ""]
+    keys = [k for k, _ in TRACKING if any(r and k in r[0] for r in hist.values())]
+    axes = analysis.learning_curves({n: h for n, h in hist.items() if h}, keys=keys)
+    for ax, k in zip(axes, keys):
+        ax.set_title(dict(TRACKING)[k], fontsize=9)
+    plt.gcf().tight_layout()
+    plt.gcf().savefig(out / "curves.png", dpi=110)
+    plt.close("all")
+    if evals:
+        n = {e.get("n_per_group") for e in evals.values()}
+        lines += [f"Single point-to-point evaluation of each variant's export ({'/'.join(map(str, sorted(n)))} "
+                  "robots per duration group; one seed, so the same displacements for every variant):", "",
+                  analysis.results_table(evals), "", "![final errors](errors.png)", ""]
+        analysis.final_errors(evals)
+        plt.gcf().tight_layout()
+        plt.gcf().savefig(out / "errors.png", dpi=110)
+        plt.close("all")
+    else:
+        lines += ["No variant has an evaluation yet (`<variant>/eval_single/metrics.json`).", ""]
+    md = out / "report.md"
+    tmp = out / "report.md.tmp"
+    tmp.write_text("\n".join(lines))
+    tmp.replace(md)
+    return md

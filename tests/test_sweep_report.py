@@ -1,0 +1,94 @@
+"""sweep-report: a hand-written sweep folder (no training) gives the hand-computed table and figures."""
+import csv
+import json
+
+import pytest
+
+from p2p_mjx import sweep_report
+from p2p_mjx.cli import main
+
+COLS = ["update", "env_steps", "move_end/position", "move_end/heading", "move_end/progress", "fell"]
+
+
+def _variant(root, name, rows, eval_groups=None):
+    d = root / name
+    d.mkdir(parents=True)
+    with (d / "metrics.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLS)
+        w.writerows(rows)
+    if eval_groups is not None:
+        (d / "eval_single").mkdir()
+        (d / "eval_single" / "metrics.json").write_text(json.dumps({"n_per_group": 8, "groups": eval_groups}))
+
+
+def _group(t, pos, head, fall):
+    return {"duration_s": t, "n": 8, "pos_err_mean": pos, "pos_err_std": 0.01, "heading_err_mean": head,
+            "heading_err_std": 0.002, "fall_rate": fall}
+
+
+@pytest.fixture()
+def fake_sweep(tmp_path):
+    root = tmp_path / "abl"
+    # base: last two rows average to position 0.25, heading 0.11; variant b diverged-free, one update fewer
+    _variant(root, "position_log=4", [[1, 100, 0.40, 0.20, 0.3, 0.01], [2, 200, 0.30, 0.12, 0.5, 0.0],
+                                      [3, 300, 0.20, 0.10, 0.7, 0.0]],
+             {"0.9": _group(0.9, 0.2, 0.1, 0.0), "3.6": _group(3.6, 0.3, 0.12, 0.125)})
+    _variant(root, "position_log=16", [[1, 100, 0.35, 0.15, 0.4, 0.02], [2, 200, 0.15, 0.09, 0.9, 0.0]],
+             {"0.9": _group(0.9, 0.1, 0.05, 0.0), "3.6": _group(3.6, 0.2, 0.06, 0.0)})
+    (root / "sweep.json").write_text(json.dumps({"update": 3, "num_updates": 10, "variants": [
+        {"name": "position_log=4", "dir": "position_log=4", "seed": 0, "changed": {}, "diverged_at": None},
+        {"name": "position_log=16", "dir": "position_log=16", "seed": 0, "changed": {"position_log": 16.0},
+         "diverged_at": None}]}))
+    return root
+
+
+def test_training_summary_is_the_mean_of_the_last_rows(fake_sweep):
+    from p2p_mjx import sweep
+    s = sweep_report.training_summary(sweep.read_histories(fake_sweep), last=2)
+    assert s["position_log=4"]["move_end/position"] == pytest.approx(0.25)  # (0.30 + 0.20) / 2
+    assert s["position_log=4"]["move_end/heading"] == pytest.approx(0.11)
+    assert s["position_log=4"]["updates"] == 3 and s["position_log=4"]["env_steps"] == 300
+    assert s["position_log=16"]["move_end/progress"] == pytest.approx(0.65)  # (0.4 + 0.9) / 2
+    assert s["position_log=16"]["fell"] == pytest.approx(0.01)
+
+
+def test_report_writes_table_and_figures(fake_sweep, tmp_path):
+    out = tmp_path / "report"
+    assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--last", "2"]) == 0
+    md = (out / "report.md").read_text()
+    assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.6 | 0 |" in md
+    assert "| position_log=16 | position_log=16 | 0 | 2 | 200 | 0.25 | 0.12 | 0.65 | 0.01 |" in md
+    assert "| position_log=16 | 3.6 | 8 | 0.2000 |" in md  # the evaluation rows
+    assert "update 3 of 10" in md and "(8 robots per duration group" in md
+    assert (out / "curves.png").stat().st_size > 0 and (out / "errors.png").stat().st_size > 0
+
+
+def test_report_without_evaluations_and_bad_input(fake_sweep, tmp_path, capsys):
+    for v in ("position_log=4", "position_log=16"):
+        (fake_sweep / v / "eval_single" / "metrics.json").unlink()
+    out = tmp_path / "r2"
+    sweep_report.write_report(fake_sweep, out)
+    assert "No variant has an evaluation yet" in (out / "report.md").read_text()
+    assert not (out / "errors.png").exists()
+    assert main(["sweep-report", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+    assert "not a sweep directory" in capsys.readouterr().err
+    assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--last", "0"]) == 2
+
+
+def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
+    rep = tmp_path / "report"
+    sweep_report.write_report(fake_sweep, rep, last=2, title="Log-term screen")
+    md = tmp_path / "docs" / "RESULTS.md"
+    assert main(["eval", "results", "--ablation", str(rep), "--results-md", str(md)]) == 0
+    text = md.read_text()
+    assert "## Log-term screen" in text and "No evaluation of a default policy yet" in text
+    assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.6 | 0 |" in text
+    links = [l.split("](")[1].rstrip(")") for l in text.splitlines() if l.startswith("![")]
+    assert links == ["figures/ablation_curves.png", "figures/ablation_errors.png"]
+    assert all((md.parent / l).is_file() for l in links)
+    (rep / "errors.png").unlink()
+    assert main(["eval", "results", "--ablation", str(rep), "--results-md", str(md)]) == 2
+    assert "errors.png: figure linked from" in capsys.readouterr().err
+    assert main(["eval", "results", "--ablation", str(tmp_path), "--results-md", str(md)]) == 2
+    assert "not the output folder of `p2p-mjx sweep-report`" in capsys.readouterr().err
