@@ -25,17 +25,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sweep_dir", help="a `p2p-mjx sweep` directory (sweep.json + one folder per variant)")
     p.add_argument("--out", required=True, help="folder for report.md, curves.png and errors.png")
     p.add_argument("--last", type=int, default=5, help="training metrics: mean over this many last logged updates")
+    p.add_argument("--smooth", type=int, default=5, help="curves: trailing mean over this many logged updates (1 = raw)")
     p.add_argument("--title", default="Reward ablation", help="report.md's heading")
 
 
 def run(args) -> int:
-    md = write_report(args.sweep_dir, args.out, last=args.last, title=args.title)
+    md = write_report(args.sweep_dir, args.out, last=args.last, title=args.title, smooth=args.smooth)
     print(f"wrote {md}")
     return 0
 
 
 def _fmt(x) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x:.4g}"
+
+
+def smoothed(rows: list[dict], keys, k: int) -> list[dict]:
+    """rows with each key replaced by its trailing mean over up to k rows (NaNs skipped)."""
+    out = []
+    for i, r in enumerate(rows):
+        w = rows[max(0, i - k + 1): i + 1]
+        m = {}
+        for key in keys:
+            vals = [x[key] for x in w if key in x and np.isfinite(x[key])]
+            m[key] = float(np.mean(vals)) if vals else float("nan")
+        out.append({**r, **m})
+    return out
 
 
 def training_summary(histories: dict, last: int = 5) -> dict:
@@ -64,7 +78,7 @@ def read_evals(sweep: dict) -> dict:
     return out
 
 
-def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablation") -> pathlib.Path:
+def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablation", smooth: int = 5) -> pathlib.Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -73,6 +87,9 @@ def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablatio
     d = sweep.read_sweep(sweep_dir)
     hist = sweep.read_histories(sweep_dir)
     summ = training_summary(hist, last)
+    if smooth < 1:
+        from p2p_mjx.errors import UserError
+        raise UserError(f"--smooth must be >= 1 (got {smooth})")
     evals = read_evals(d)
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -90,9 +107,10 @@ def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablatio
             changed += f" (diverged at update {v['diverged_at']})"
         lines.append(f"| {v['name']} | {changed} | {v['seed']} | {_fmt(s.get('updates'))} | {_fmt(s.get('env_steps'))} | "
                      + " | ".join(_fmt(s.get(k)) for k, _ in TRACKING) + " |")
-    lines += ["", "![learning curves](curves.png)", ""]
     keys = [k for k, _ in TRACKING if any(r and k in r[0] for r in hist.values())]
-    axes = analysis.learning_curves({n: h for n, h in hist.items() if h}, keys=keys)
+    lines += ["", "Learning curves" + (f" (trailing mean of {smooth} logged updates)" if smooth > 1 else "") + ":", "",
+              "![learning curves](curves.png)", ""]
+    axes = analysis.learning_curves({n: smoothed(h, keys, smooth) for n, h in hist.items() if h}, keys=keys)
     for ax, k in zip(axes, keys):
         ax.set_title(dict(TRACKING)[k], fontsize=9)
     plt.gcf().tight_layout()

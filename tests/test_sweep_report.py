@@ -74,6 +74,8 @@ def test_report_without_evaluations_and_bad_input(fake_sweep, tmp_path, capsys):
     assert main(["sweep-report", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
     assert "not a sweep directory" in capsys.readouterr().err
     assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--last", "0"]) == 2
+    assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--smooth", "0"]) == 2
+    assert "--smooth must be >= 1" in capsys.readouterr().err
 
 
 def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
@@ -92,3 +94,11 @@ def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
     assert "errors.png: figure linked from" in capsys.readouterr().err
     assert main(["eval", "results", "--ablation", str(tmp_path), "--results-md", str(md)]) == 2
     assert "not the output folder of `p2p-mjx sweep-report`" in capsys.readouterr().err
+
+
+def test_smoothed_is_a_trailing_mean_that_skips_nans():
+    rows = [{"a": 1.0, "b": float("nan")}, {"a": 3.0, "b": 2.0}, {"a": 8.0, "b": 4.0}]
+    s = sweep_report.smoothed(rows, ["a", "b"], 2)
+    assert [r["a"] for r in s] == [1.0, 2.0, 5.5]
+    assert s[0]["b"] != s[0]["b"] and [r["b"] for r in s[1:]] == [2.0, 3.0]
+    assert sweep_report.smoothed(rows, ["a"], 1)[2]["a"] == 8.0 and rows[1]["a"] == 3.0  # input untouched
