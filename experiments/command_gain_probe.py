@@ -98,8 +98,7 @@ def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict
     pos_err, head_err = L["move_end/position"][i, end], L["move_end/heading"][i, end]
     start, stop = L["pos"][i, stand_steps - 1], L["pos"][i, end]
     yaw0 = geometry.yaw_of_mat(geometry.quat_to_mat(L["quat"][i, stand_steps - 1]))  # the command's frame
-    d_cmd = np.stack([np.cos(yaw0) * xis[:, 0] - np.sin(yaw0) * xis[:, 1],
-                      np.sin(yaw0) * xis[:, 0] + np.cos(yaw0) * xis[:, 1]], axis=1)
+    d_cmd = np.einsum("nij,nj->ni", geometry.rot_z(yaw0)[:, :2, :2], xis[:, :2])  # world frame
     dist = np.linalg.norm(d_cmd, axis=1)
     progress = np.sum((stop - start) * d_cmd, axis=1) / np.maximum(dist, 1e-6) ** 2
     moving = (L["standing"] < 0.5) & (np.arange(L["total"].shape[1])[None] <= end[:, None])

@@ -14,6 +14,7 @@ import shutil
 import numpy as np
 
 from p2p_mjx import eval_metrics as M
+from p2p_mjx.errors import UserError
 
 DPI = 80
 FIGURES = {"single": ("fig4_single.png",), "continuous": ("fig5_tracking.png",),
@@ -315,7 +316,6 @@ def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, 
     `ablation_dir` (a `p2p-mjx sweep-report` folder), that report with its PNGs copied as
     figures/ablation_<png>. Either may be missing, not both. Nothing is computed here: every number
     comes from the folders' files."""
-    from p2p_mjx.errors import UserError
     if eval_dir is None and ablation_dir is None:
         raise UserError("results: give an `eval all` folder (--from) or a sweep-report folder (--ablation), or both")
     md = pathlib.Path(results_md)
@@ -357,7 +357,6 @@ def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, 
 def _ablation_section(src: pathlib.Path, figs: pathlib.Path, figrel: str) -> str:
     """A sweep-report folder's report.md one heading level down, its PNGs copied as figures/ablation_*."""
     import re
-    from p2p_mjx.errors import UserError
     rep = src / "report.md"
     if not rep.is_file():
         raise UserError(f"{src}: no report.md (not the output folder of `p2p-mjx sweep-report`)")

@@ -14,6 +14,8 @@ import pathlib
 
 import numpy as np
 
+from p2p_mjx.errors import UserError
+
 # training-time metrics that mean the same under any reward weights (metrics.csv columns)
 TRACKING = (("move_end/position", "period-end position error (m)"),
             ("move_end/heading", "period-end heading error (rad)"),
@@ -55,7 +57,6 @@ def smoothed(rows: list[dict], keys, k: int) -> list[dict]:
 def training_summary(histories: dict, last: int = 5) -> dict:
     """name -> {updates, env_steps, and each TRACKING metric's mean over the last `last` rows}."""
     if last < 1:
-        from p2p_mjx.errors import UserError
         raise UserError(f"--last must be >= 1 (got {last})")
     out = {}
     for name, rows in histories.items():
@@ -84,12 +85,11 @@ def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablatio
     import matplotlib.pyplot as plt
 
     from p2p_mjx import analysis, sweep
+    if smooth < 1:
+        raise UserError(f"--smooth must be >= 1 (got {smooth})")
     d = sweep.read_sweep(sweep_dir)
     hist = sweep.read_histories(sweep_dir)
     summ = training_summary(hist, last)
-    if smooth < 1:
-        from p2p_mjx.errors import UserError
-        raise UserError(f"--smooth must be >= 1 (got {smooth})")
     evals = read_evals(d)
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
