@@ -5,8 +5,8 @@
     hardware    CPU MuJoCo 1 kHz via the deploy controller, noise + delay (Table III, Fig. 6)
     robustness  MJX: error and fall rate vs push, friction, payload, PD gain scale
     all         all four into DIR/<protocol>/ plus DIR/report.md (ours beside the paper's)
-    results     `--from EVAL_ALL_DIR` and/or `--ablation SWEEP_REPORT_DIR`: regenerate docs/RESULTS.md
-                (no simulation)
+    results     `--from EVAL_ALL_DIR`, `--ablation SWEEP_REPORT_DIR` and/or `--gap SIM2SIM_MJX_DIR`:
+                regenerate docs/RESULTS.md (no simulation)
 
 Each protocol writes metrics.json, table.md, trajectories.npz and PNG figures into DIR.
 """
@@ -34,6 +34,7 @@ def add_arguments(p):
     p.add_argument("--out", default=None, help="output folder")
     p.add_argument("--from", dest="from_dir", default=None, help="results: the `eval all` folder to read")
     p.add_argument("--ablation", default=None, help="results: a `p2p-mjx sweep-report` folder to append")
+    p.add_argument("--gap", default=None, help="results: a `p2p-mjx sim2sim --mjx` output folder (gap.md) to append")
     p.add_argument("--results-md", default="docs/RESULTS.md", help="results: the markdown file to write")
     p.add_argument("--n", type=int, default=1000,
                    help="robots per duration group (single), robots (continuous), robots per value (robustness)")
@@ -63,9 +64,10 @@ def _check_args(a):
     if a.protocol not in PROTOCOLS:
         raise UserError(f"unknown protocol {a.protocol!r}; expected one of {', '.join(PROTOCOLS)}")
     if a.protocol == "results":
-        if not a.from_dir and not a.ablation:
-            raise UserError("results: --from EVAL_ALL_DIR (the output folder of `p2p-mjx eval all`) and/or "
-                            "--ablation SWEEP_REPORT_DIR (of `p2p-mjx sweep-report`) is required")
+        if not a.from_dir and not a.ablation and not a.gap:
+            raise UserError("results: --from EVAL_ALL_DIR (the output folder of `p2p-mjx eval all`), "
+                            "--ablation SWEEP_REPORT_DIR (of `p2p-mjx sweep-report`) or --gap DIR (of "
+                            "`p2p-mjx sim2sim --mjx`) is required")
         return
     if a.policy is None:
         raise UserError("--policy is required (an exported .npz, or a training run directory)")
@@ -154,7 +156,8 @@ def run(args):
     _check_args(args)
     from p2p_mjx import eval_report
     if args.protocol == "results":
-        md = eval_report.write_results_md(args.from_dir, args.results_md, ablation_dir=args.ablation)
+        md = eval_report.write_results_md(args.from_dir, args.results_md, ablation_dir=args.ablation,
+                                           gap_dir=args.gap)
         print(f"wrote {md}")
         return 0
     pol = load_policy(args.policy)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import re
 import shutil
 
 import numpy as np
@@ -310,14 +311,17 @@ def write_all(index: dict, results: dict, out_dir) -> pathlib.Path:
     return p
 
 
-def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, ablation_dir=None) -> pathlib.Path:
+def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, ablation_dir=None,
+                     gap_dir=None) -> pathlib.Path:
     """docs/RESULTS.md from an `eval all` folder: header (command, commit, device, date), the report
     with links to copies of its PNGs under docs/figures/ (relative to RESULTS.md); then, with
-    `ablation_dir` (a `p2p-mjx sweep-report` folder), that report with its PNGs copied as
-    figures/ablation_<png>. Either may be missing, not both. Nothing is computed here: every number
-    comes from the folders' files."""
-    if eval_dir is None and ablation_dir is None:
-        raise UserError("results: give an `eval all` folder (--from) or a sweep-report folder (--ablation), or both")
+    `gap_dir` (a `p2p-mjx sim2sim --mjx` folder), its gap.md with gap.png copied as
+    figures/sim2sim_gap.png; then, with `ablation_dir` (a `p2p-mjx sweep-report` folder), that report
+    with its PNGs copied as figures/ablation_<png>. Any may be missing, not all. Nothing is computed
+    here: every number comes from the folders' files."""
+    if eval_dir is None and ablation_dir is None and gap_dir is None:
+        raise UserError("results: give an `eval all` folder (--from), a sweep-report folder (--ablation) or a "
+                        "`sim2sim --mjx` folder (--gap)")
     md = pathlib.Path(results_md)
     figs = pathlib.Path(fig_dir) if fig_dir else md.parent / "figures"
     figs.mkdir(parents=True, exist_ok=True)
@@ -345,6 +349,8 @@ def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, 
         body.append(render_report(index, results, lambda proto, png: f"{figrel}/{proto}_{png}"))
     else:
         head += ["No evaluation of a default policy yet (`p2p-mjx eval all` of one, then `--from` its folder).", ""]
+    if gap_dir is not None:
+        body.append(_gap_section(pathlib.Path(gap_dir), figs, figrel))
     if ablation_dir is not None:
         body.append(_ablation_section(pathlib.Path(ablation_dir), figs, figrel))
     md.parent.mkdir(parents=True, exist_ok=True)
@@ -354,9 +360,20 @@ def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, 
     return md
 
 
+def _gap_section(src: pathlib.Path, figs: pathlib.Path, figrel: str) -> str:
+    """A `sim2sim --mjx` folder's gap.md one heading level down, with gap.png as figures/sim2sim_gap.png."""
+    md = src / "gap.md"
+    if not md.is_file():
+        raise UserError(f"{src}: no gap.md (not the output folder of `p2p-mjx sim2sim --mjx`)")
+    text = re.sub(r"^#", "##", md.read_text(), flags=re.M)
+    if (src / "gap.png").is_file():
+        shutil.copyfile(src / "gap.png", figs / "sim2sim_gap.png")
+        text += f"\n![sim-to-sim gap]({figrel}/sim2sim_gap.png)\n"
+    return text + "\n"
+
+
 def _ablation_section(src: pathlib.Path, figs: pathlib.Path, figrel: str) -> str:
     """A sweep-report folder's report.md one heading level down, its PNGs copied as figures/ablation_*."""
-    import re
     rep = src / "report.md"
     if not rep.is_file():
         raise UserError(f"{src}: no report.md (not the output folder of `p2p-mjx sweep-report`)")

@@ -100,8 +100,8 @@ def schedule(Ts, stand_s: float, dt: float) -> np.ndarray:
 class Rollout:
     """Compiled init + chunk functions for one env config, batch size and policy architecture."""
 
-    def __init__(self, env_cfg: EnvConfig, batch: int, n_act: int, tanh: bool):
-        self.env = env = P2PEnv(env_cfg, script_len=SCRIPT_LEN)
+    def __init__(self, env_cfg: EnvConfig, batch: int, n_act: int, tanh: bool, script_len: int = SCRIPT_LEN):
+        self.env = env = P2PEnv(env_cfg, script_len=script_len)
         self.batch, self.dt = batch, env.dt
         spec = env.spec
         base, feet, floor = spec.base_body_id, jnp.asarray(spec.foot_geom_ids), spec.floor_geom_id
@@ -168,11 +168,11 @@ def protocol_config(env_cfg: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env_cfg, episode_length_s=EnvConfig.episode_length_s)
 
 
-def get_rollout(env_cfg: EnvConfig, batch: int, pol: NumpyPolicy) -> Rollout:
+def get_rollout(env_cfg: EnvConfig, batch: int, pol: NumpyPolicy, script_len: int = SCRIPT_LEN) -> Rollout:
     env_cfg = protocol_config(env_cfg)
-    key = (env_cfg, batch, pol.action_size, pol.distribution == "tanh_normal")
+    key = (env_cfg, batch, pol.action_size, pol.distribution == "tanh_normal", script_len)
     if key not in _ROLLOUTS:
-        _ROLLOUTS[key] = Rollout(env_cfg, batch, pol.action_size, pol.distribution == "tanh_normal")
+        _ROLLOUTS[key] = Rollout(env_cfg, batch, pol.action_size, pol.distribution == "tanh_normal", script_len)
     return _ROLLOUTS[key]
 
 
@@ -180,11 +180,13 @@ def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, st
              tail_s: float = 1.0, batch: int = 4096, mu=None, payload=None, gain=None, push=None,
              push_step=None) -> dict:
     """All robots (n = len(xis)) in batches of min(batch, n): logs (n, n_steps, ...) plus the schedule.
-    n_steps covers every robot's moves, the stand after its last move and `tail_s` more."""
+    n_steps covers every robot's moves, the stand after its last move and `tail_s` more. Scripts of
+    K = xis.shape[1] entries (SCRIPT_LEN for the protocols; another K compiles another rollout)."""
     xis, Ts = np.asarray(xis, np.float32), np.asarray(Ts, np.float32)
     n = len(xis)
-    if xis.shape != (n, SCRIPT_LEN, 3) or Ts.shape != (n, SCRIPT_LEN):
-        raise ValueError(f"simulate: expected xis (n, {SCRIPT_LEN}, 3) and Ts (n, {SCRIPT_LEN})")
+    K = xis.shape[1] if xis.ndim == 3 else -1
+    if K < 1 or xis.shape != (n, K, 3) or Ts.shape != (n, K):
+        raise ValueError(f"simulate: expected xis (n, K, 3) and Ts (n, K), got {xis.shape} and {Ts.shape}")
     nan = np.full(n, np.nan, np.float32)
     mu = nan if mu is None else np.asarray(mu, np.float32)
     payload = nan if payload is None else np.asarray(payload, np.float32)
@@ -192,12 +194,12 @@ def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, st
     push = np.zeros((n, 2), np.float32) if push is None else np.asarray(push, np.float32)
     push_step = np.full(n, -1, np.int32) if push_step is None else np.asarray(push_step, np.int32)
     B = min(batch, n)
-    r = get_rollout(env_cfg, B, pol)
+    r = get_rollout(env_cfg, B, pol, K)
     sched = schedule(Ts, stand_s, r.dt)
     # up to the end of the stand after each robot's last move (where its rest error is read)
     moving = np.linalg.norm(xis, axis=-1) >= env_cfg.commands.standing_threshold
-    last = np.where(moving.any(1), SCRIPT_LEN - 1 - np.argmax(moving[:, ::-1], axis=1), -1)
-    n_steps = int(sched[np.arange(n), np.minimum(last + 2, SCRIPT_LEN)].max() + (steps_of(tail_s, r.dt) if tail_s > 0 else 0))
+    last = np.where(moving.any(1), K - 1 - np.argmax(moving[:, ::-1], axis=1), -1)
+    n_steps = int(sched[np.arange(n), np.minimum(last + 2, K)].max() + (steps_of(tail_s, r.dt) if tail_s > 0 else 0))
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(seed), n))
     pp = policy_params(pol)
     out = []

@@ -36,10 +36,13 @@ last entry with the final state (the rest pose of the last command, or the state
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import math
 import os
 import pathlib
+import platform
+import shlex
 import shutil
 import subprocess
 import time
@@ -541,6 +544,9 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--video", action="store_true", help="also write sim2sim.mp4 (needs an offscreen GL context)")
     p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--mjx", action="store_true",
+                   help="also run the script in the MJX training env (nominal robot, no noise) and write the "
+                        "sim-to-sim gap (gap.json / gap.md / gap.png; needs JAX)")
     p.add_argument("--bench", action="store_true",
                    help="time the controller's tick (policy and PD-only ticks) and a rollout's real-time factor")
     p.add_argument("--bench-ticks", type=int, default=20000)
@@ -602,6 +608,21 @@ def run(args) -> int:
     result = run_sim2sim(policy, script, cfg, opts=opts)
     paths = write_outputs(result, out, plot=not args.no_plot)
     print(format_table(result))
+    if args.mjx:
+        from p2p_mjx import sim_gap  # imports JAX; the CPU rollout above does not
+        if args.noise or args.delay_ms:
+            print("note: the CPU rollout has sensor noise / delay on; the MJX run has none")
+        mjx = sim_gap.run_mjx_script(policy, script, cfg, seed=args.seed)
+        from p2p_mjx.eval_cli import _git_commit, _jax_device
+        meta = {"policy": str(args.policy or DEFAULT_POLICY), "script": str(args.commands),
+                "command": "p2p-mjx " + shlex.join(getattr(args, "_argv", None) or []),
+                "commit": _git_commit(), "device": f"CPU rollout: {platform.processor() or platform.machine()}; "
+                                                   f"MJX: {_jax_device()}",
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "cpu options": f"noise {args.noise}, delay {args.delay_ms} ms", "seed": args.seed}
+        gap = sim_gap.write_gap(result, mjx, out, meta=meta, plot=not args.no_plot)
+        print(sim_gap.format_gap(sim_gap.compare(result, mjx)))
+        paths.update(gap)
     if "video" in result:
         v = result["video"]
         print(f"video: {v['path']}" if v["path"] else f"video: {v['note']}")
