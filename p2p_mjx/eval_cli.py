@@ -35,6 +35,7 @@ def add_arguments(p):
     p.add_argument("--from", dest="from_dir", default=None, help="results: the `eval all` folder to read")
     p.add_argument("--ablation", default=None, help="results: a `p2p-mjx sweep-report` folder to append")
     p.add_argument("--gap", default=None, help="results: a `p2p-mjx sim2sim --mjx` output folder (gap.md) to append")
+    p.add_argument("--note", default=None, help="results: a paragraph under the header (e.g. which policy this is)")
     p.add_argument("--results-md", default="docs/RESULTS.md", help="results: the markdown file to write")
     p.add_argument("--n", type=int, default=1000,
                    help="robots per duration group (single), robots (continuous), robots per value (robustness)")
@@ -157,7 +158,7 @@ def run(args):
     from p2p_mjx import eval_report
     if args.protocol == "results":
         md = eval_report.write_results_md(args.from_dir, args.results_md, ablation_dir=args.ablation,
-                                           gap_dir=args.gap)
+                                           gap_dir=args.gap, note=args.note)
         print(f"wrote {md}")
         return 0
     pol = load_policy(args.policy)

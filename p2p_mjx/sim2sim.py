@@ -616,7 +616,7 @@ def run(args) -> int:
         from p2p_mjx.eval_cli import _git_commit, _jax_device
         meta = {"policy": str(args.policy or DEFAULT_POLICY), "script": str(args.commands),
                 "command": "p2p-mjx " + shlex.join(getattr(args, "_argv", None) or []),
-                "commit": _git_commit(), "device": f"CPU rollout: {platform.processor() or platform.machine()}; "
+                "commit": _git_commit(), "device": f"CPU rollout: {platform.machine()}, {os.cpu_count()} cores; "
                                                    f"MJX: {_jax_device()}",
                 "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "cpu options": f"noise {args.noise}, delay {args.delay_ms} ms", "seed": args.seed}

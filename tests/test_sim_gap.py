@@ -132,8 +132,9 @@ def test_cli_mjx_writes_the_gap_and_it_is_recomputable(gap_run):
 
 def test_results_md_carries_the_gap(gap_run, tmp_path, capsys):
     md = tmp_path / "docs" / "RESULTS.md"
-    assert cli.main(["eval", "results", "--gap", str(gap_run), "--results-md", str(md)]) == 0
+    assert cli.main(["eval", "results", "--gap", str(gap_run), "--results-md", str(md), "--note", "Policy: a stand-in."]) == 0
     text = md.read_text()
+    assert text.index("Policy: a stand-in.") < text.index("## Sim-to-sim gap")
     gap_md = (gap_run / "gap.md").read_text()
     assert "## Sim-to-sim gap: MJX env vs CPU MuJoCo 1 kHz" in text and "No evaluation of a default policy yet" in text
     assert gap_md.splitlines()[-1] in text  # the falls line, copied, not recomputed
