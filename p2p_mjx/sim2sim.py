@@ -32,6 +32,9 @@ leg link near the ground, as in training) ends the rollout.
 Trace (result["trace"]): at every policy tick the state the controller saw at that tick (time t =
 k ms, before the tick's physics step; at a command's first tick this is its start pose), then one
 last entry with the final state (the rest pose of the last command, or the state at a fall).
+
+`--mjx` also runs the script in the MJX training env and writes the sim-to-sim gap (p2p_mjx.sim_gap;
+that part imports JAX).
 """
 from __future__ import annotations
 
