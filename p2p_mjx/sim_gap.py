@@ -106,7 +106,8 @@ def run_mjx_script(policy, script: CommandScript, cfg: EnvConfig, seed: int = 0)
     trace = {"t": [float(v) for v in (np.arange(n_steps) + 1) * dt], "x": L["pose"][:, 0].tolist(),
              "y": L["pose"][:, 1].tolist(), "yaw": L["pose"][:, 2].tolist()}
     return {"script": script.source, "summary": summary, "commands": cmds, "trace": trace,
-            "options": {"dt": dt, "physics_dt": cfg.physics_dt, "substeps": cfg.substeps, "noise": False, "randomization": False, "seed": seed}}
+            "options": {"dt": dt, "physics_dt": cfg.physics_dt, "substeps": cfg.substeps, "noise": False,
+                        "randomization": False, "seed": seed}}
 
 
 def _means(moves) -> dict:

@@ -445,15 +445,19 @@ def read_histories(run_dir) -> dict[str, list[dict]]:
     return out
 
 
-def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int = 0, write: bool = True) -> dict:
+def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int = 0, write: bool = True,
+                   skip_evaluated: bool = False) -> dict:
     """name -> `evaluate.single_p2p` result of each variant's exported policy (DIR/<name>/policy.npz).
 
     Each variant is exported (as `p2p-mjx export`) and evaluated with the same seed (same
     displacements and robots) under one env config: the variants' resolved config with its reward
     weights reset to the defaults (rewards do not enter the protocol's errors; one config lets
     evaluate's compiled rollout, cached per env config, serve every variant). Variants without a
-    checkpoint (diverged before the first) are skipped.
-    write: also evaluate.write(result, DIR/<name>/eval_single)."""
+    checkpoint (diverged before the first) are skipped, unless DIR/<name>/policy.npz exists: a sweep
+    handed back from the GPU machine without its checkpoints (`ABLATION=1` of experiments/gpu_job.sh)
+    is evaluated from those exports.
+    write: also evaluate.write(result, DIR/<name>/eval_single). skip_evaluated: leave out variants that
+    already have DIR/<name>/eval_single/metrics.json."""
     from p2p_mjx import evaluate
     from p2p_mjx.checkpoint import Checkpointer, load_config
     from p2p_mjx.export import export_policy
@@ -462,9 +466,14 @@ def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int =
     out = {}
     for v in read_sweep(run_dir)["variants"]:
         d = pathlib.Path(v["dir"])
-        if not (d / "checkpoints").is_dir() or Checkpointer(d).latest_step() is None:
+        if skip_evaluated and (d / "eval_single" / "metrics.json").is_file():
             continue
-        npz = export_policy(d, d / "policy.npz")
+        if (d / "checkpoints").is_dir() and Checkpointer(d).latest_step() is not None:
+            npz = export_policy(d, d / "policy.npz")
+        elif (d / "policy.npz").is_file():
+            npz = d / "policy.npz"
+        else:
+            continue
         env_cfg = dataclasses.replace(load_config(d)[0], rewards=RewardWeights())
         res = evaluate.single_p2p(evaluate.jax_policy(NumpyPolicy.load(npz)), env_cfg, n_per_group=n_per_group,
                                   durations=tuple(durations) if durations is not None else evaluate.DURATIONS,

@@ -29,9 +29,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--last", type=int, default=5, help="training metrics: mean over this many last logged updates")
     p.add_argument("--smooth", type=int, default=5, help="curves: trailing mean over this many logged updates (1 = raw)")
     p.add_argument("--title", default="Reward ablation", help="report.md's heading")
+    p.add_argument("--evaluate", type=int, default=0, metavar="N",
+                   help="first run `eval single` (N robots per duration group, seed 0, one process) of every "
+                        "variant without <variant>/eval_single/metrics.json: its checkpoint's export, or the "
+                        "policy.npz a GPU job handed back (default 0: report only what is there)")
 
 
 def run(args) -> int:
+    if args.evaluate < 0:
+        raise UserError(f"--evaluate: expected N >= 0 robots per duration group, got {args.evaluate}")
+    if args.last < 1 or args.smooth < 1:  # before minutes of evaluation, not after
+        raise UserError(f"--last and --smooth must be >= 1 (got {args.last}, {args.smooth})")
+    if args.evaluate:
+        from p2p_mjx import sweep
+        sweep.read_sweep(args.sweep_dir)  # a clear error before any compile
+        done = sweep.evaluate_sweep(args.sweep_dir, n_per_group=args.evaluate, skip_evaluated=True)
+        print(f"evaluated {', '.join(done) or 'nothing (every variant had eval_single/metrics.json)'}")
     md = write_report(args.sweep_dir, args.out, last=args.last, title=args.title, smooth=args.smooth)
     print(f"wrote {md}")
     return 0

@@ -155,6 +155,36 @@ def test_smoke_sweep_variants_export_and_cli(smoke_sweep, capsys):
     assert main(["sweep", "--gin", str(SMOKE_GIN), "--vary", "nope=1", "--run_dir", str(out / "x")]) == 2
 
 
+@pytest.mark.slow
+def test_evaluate_sweep_reads_handed_back_exports(smoke_sweep, tmp_path, monkeypatch):
+    """A sweep handed back from the GPU machine holds sweep.json and per variant config.json and
+    policy.npz, no checkpoints: evaluate_sweep evaluates those exports and skips a variant with none."""
+    import shutil
+
+    from p2p_mjx import evaluate
+    from p2p_mjx.config import RewardWeights
+    from p2p_mjx.export import export_policy
+
+    r, _, _ = smoke_sweep
+    back = tmp_path / "back"
+    for v in r.variants:
+        (back / v.name).mkdir(parents=True)
+        shutil.copy(v.run_dir / "config.json", back / v.name)
+    shutil.copy(r.run_dir / "sweep.json", back)
+    export_policy(r.variants[0].run_dir, back / "base" / "policy.npz")  # no_position_log: config only
+    seen = []
+    monkeypatch.setattr(evaluate, "single_p2p", lambda pol, env_cfg, **kw: seen.append((pol, env_cfg, kw)) or {"ok": 1})
+    out = sweep.evaluate_sweep(back, n_per_group=3, durations=(0.9,), write=False)
+    assert out == {"base": {"ok": 1}} and len(seen) == 1
+    pol, env_cfg, kw = seen[0]
+    assert pol.policy.source == str(back / "base" / "policy.npz")  # the handed-back file, not a new export
+    assert env_cfg.rewards == RewardWeights() and kw["n_per_group"] == 3 and kw["durations"] == (0.9,)
+    assert not (back / "base" / "checkpoints").exists()
+    (back / "base" / "eval_single").mkdir()
+    (back / "base" / "eval_single" / "metrics.json").write_text("{}")
+    assert sweep.evaluate_sweep(back, n_per_group=3, write=False, skip_evaluated=True) == {} and len(seen) == 1
+
+
 _MULTI = r"""
 import dataclasses, json, sys, jax, numpy as np
 sys.path.insert(0, {tests!r})

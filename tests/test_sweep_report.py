@@ -102,3 +102,18 @@ def test_smoothed_is_a_trailing_mean_that_skips_nans():
     assert [r["a"] for r in s] == [1.0, 2.0, 5.5]
     assert s[0]["b"] != s[0]["b"] and [r["b"] for r in s[1:]] == [2.0, 3.0]
     assert sweep_report.smoothed(rows, ["a"], 1)[2]["a"] == 8.0 and rows[1]["a"] == 3.0  # input untouched
+
+
+def test_evaluate_option_runs_the_missing_evaluations_first(fake_sweep, tmp_path, capsys, monkeypatch):
+    from p2p_mjx import sweep
+    calls = []
+    monkeypatch.setattr(sweep, "evaluate_sweep", lambda d, **kw: calls.append((str(d), kw)) or {"position_log=16": {}})
+    out = tmp_path / "rep"
+    assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--evaluate", "7"]) == 0
+    assert calls == [(str(fake_sweep), {"n_per_group": 7, "skip_evaluated": True})]
+    assert "evaluated position_log=16" in capsys.readouterr().out and (out / "report.md").is_file()
+    assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--evaluate", "-1"]) == 2
+    assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--evaluate", "7", "--smooth", "0"]) == 2
+    assert "--evaluate: expected N >= 0" in capsys.readouterr().err and len(calls) == 1  # nothing evaluated
+    assert main(["sweep-report", str(tmp_path / "nope"), "--out", str(out), "--evaluate", "7"]) == 2
+    assert "not a sweep directory" in capsys.readouterr().err and len(calls) == 1
