@@ -39,13 +39,11 @@ that part imports JAX).
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import json
 import math
 import os
 import pathlib
 import platform
-import shlex
 import shutil
 import subprocess
 import time
@@ -459,6 +457,21 @@ def _close_video(renderer, frames, opts: SimOptions, note):
     return {"path": str(path), "frames": len(frames)}
 
 
+def target_xy(start, dx, dy) -> np.ndarray:
+    """World xy of a displacement (dx, dy) given in the frame of the start pose (x, y, yaw)."""
+    s = np.asarray(start, float)
+    return s[:2] + rot_z(s[2])[:2, :2] @ np.array([dx, dy])
+
+
+def top_view_axes(ax) -> None:
+    """Equal-aspect top view of the base trajectory, labelled (shared with sim_gap's plot)."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    ax.set_title("base trajectory")
+
+
 def write_plot(result: dict, path) -> str:
     """Base trajectory vs the commanded targets (top view) and heading vs time."""
     import matplotlib
@@ -472,7 +485,7 @@ def write_plot(result: dict, path) -> str:
         if "start" not in r or r["standing"]:
             continue
         s = np.array(r["start"])
-        tgt = s[:2] + rot_z(s[2])[:2, :2] @ np.array([r["dx"], r["dy"]])
+        tgt = target_xy(s, r["dx"], r["dy"])
         th = s[2] + r["dyaw"]
         ax.plot(*s[:2], "o", color="C2", ms=4)
         ax.plot(*tgt, "x", color="C3", ms=9, mew=2)
@@ -481,11 +494,7 @@ def write_plot(result: dict, path) -> str:
         ax.annotate(r["name"], tgt, fontsize=7, xytext=(4, 4), textcoords="offset points")
     ax.plot([], [], "o", color="C2", label="command start")
     ax.plot([], [], "x", color="C3", label="target (arrow: heading)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.legend(fontsize=8)
-    ax.set_title("base trajectory")
+    top_view_axes(ax)
     t = np.array(tr["t"])
     bx.plot(t, tr["yaw"], color="C0", label="heading (unwrapped)")
     tgt_th = np.full(len(t), np.nan)
@@ -616,12 +625,12 @@ def run(args) -> int:
         if args.noise or args.delay_ms:
             print("note: the CPU rollout has sensor noise / delay on; the MJX run has none")
         mjx = sim_gap.run_mjx_script(policy, script, cfg, seed=args.seed)
-        from p2p_mjx.eval_cli import _git_commit, _jax_device
-        meta = {"policy": str(args.policy or DEFAULT_POLICY), "script": str(args.commands),
-                "command": "p2p-mjx " + shlex.join(getattr(args, "_argv", None) or []),
-                "commit": _git_commit(), "device": f"CPU rollout: {platform.machine()}, {os.cpu_count()} cores; "
-                                                   f"MJX: {_jax_device()}",
-                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        from p2p_mjx.eval_cli import _jax_device, _meta  # the eval reports' header: command, commit, device, date
+        args._argv = getattr(args, "_argv", None)
+        device = f"CPU rollout: {platform.machine()}, {os.cpu_count()} cores; MJX: {_jax_device()}"
+        own = isinstance(getattr(policy, "config", None), dict) and "env" in policy.config
+        meta = {**_meta(args, "the policy's own (config_json['env'])" if own else "EnvConfig defaults", device),
+                "policy": str(args.policy or DEFAULT_POLICY), "script": str(args.commands),
                 "cpu options": f"noise {args.noise}, delay {args.delay_ms} ms", "seed": args.seed}
         gap = sim_gap.write_gap(result, mjx, out, meta=meta, plot=not args.no_plot)
         print(sim_gap.format_gap(sim_gap.compare(result, mjx)))

@@ -24,7 +24,7 @@ import pathlib
 import numpy as np
 
 from p2p_mjx.config import EnvConfig
-from p2p_mjx.sim2sim import CommandScript, _errors
+from p2p_mjx.sim2sim import CommandScript, _errors, target_xy, top_view_axes
 
 AXES = ("x", "y", "heading")
 
@@ -178,15 +178,9 @@ def write_gap_plot(cpu: dict, mjx: dict, path) -> str:
     for r in mjx["commands"]:  # targets from the MJX run's start poses (the CPU run's are in its own plot)
         if r["standing"]:
             continue
-        st = np.array(r["start"])
-        c, s_ = math.cos(st[2]), math.sin(st[2])
-        ax.plot(st[0] + c * r["dx"] - s_ * r["dy"], st[1] + s_ * r["dx"] + c * r["dy"], "x", color="C3", ms=7, mew=2)
+        ax.plot(*target_xy(r["start"], r["dx"], r["dy"]), "x", color="C3", ms=7, mew=2)
     ax.plot([], [], "x", color="C3", label="target (from the MJX start pose)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.legend(fontsize=8)
-    ax.set_title("base trajectory")
+    top_view_axes(ax)
     bx.set_xlabel("t [s]")
     bx.set_ylabel("yaw [rad] (unwrapped)")
     bx.legend(fontsize=8)
