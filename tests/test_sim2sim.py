@@ -1,5 +1,5 @@
 """sim2sim / demo: command-script validation, policy-file errors, the CLI, the scoring math.
-Uses a stand-in policy (random-weight MLP / zero actions) until a trained default policy ships."""
+Uses stand-in policies (random-weight MLP / zero actions) where the weights do not matter; the shipped policy: test_default_policy.py."""
 from __future__ import annotations
 
 import json

@@ -1,0 +1,66 @@
+"""The shipped default policy (experiments/policies/azureloong_p2p.npz) in CPU MuJoCo at 1 kHz through the
+deploy controller: it loads and validates, `p2p-mjx demo` runs on it, and a short piece of the held-out
+script stays within regression bounds.
+
+The bounds are the interim policy's measured errors plus a margin, not the issue-4 targets (<= 0.15 m,
+<= 0.11 rad over the 20 held-out moves), which it does not meet (experiments/policies/README.md). They fail
+if the file, the controller, the observation layout or the simulator model drifts; tighten them when a
+better policy ships."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from p2p_mjx import cli
+from p2p_mjx.deploy import DEFAULT_POLICY, load_policy, policy_env_config
+from p2p_mjx.robot import robot_spec
+from p2p_mjx.sim2sim import load_script, parse_script, run_sim2sim
+
+HELDOUT = DEFAULT_POLICY.parent.parent / "commands" / "heldout_p2p20.json"
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return load_policy(DEFAULT_POLICY)
+
+
+def test_default_policy_is_for_this_robot(policy):
+    spec = robot_spec()
+    assert policy.robot_name == "azureloong" and policy.joint_names == spec.joint_names
+    np.testing.assert_allclose(policy.default_qpos, spec.default_qpos, atol=1e-6)
+    assert policy.obs_size == 63 * 15 and policy.obs_frames == 15  # the actor's 15 x 63 history
+    a = policy(np.zeros(policy.obs_size, np.float32))
+    assert a.shape == (12,) and np.all(np.isfinite(a))
+
+
+def test_demo_walks_on_the_default_policy(tmp_path, capsys):
+    rc = cli.main(["demo", "--out", str(tmp_path), "--no-plot"])
+    out = json.loads((tmp_path / "sim2sim.json").read_text())["summary"]
+    assert rc == 0 and not out["fell"] and out["moves_scored"] == 7
+    # measured 2026-12-17 (CPU): x 0.156 m, y 0.058 m, heading 0.048 rad, position 0.171 m
+    assert out["mean_position_error"] < 0.23
+    assert out["mean_abs_error"]["heading"] < 0.08
+    assert "mean |error| over 7 moves" in capsys.readouterr().out
+
+
+def test_heldout_moves_one_per_duration_within_bounds(policy):
+    cfg = policy_env_config(policy)
+    full = json.loads(HELDOUT.read_text())["commands"]
+    picked = ["p2p05", "p2p02", "p2p09", "p2p07"]  # 0.9, 1.8, 2.7 and 3.6 s; forward, backward, sideways, turning
+    cmds = []
+    for name in picked:
+        i = next(k for k, c in enumerate(full) if c.get("name") == name)
+        cmds += [full[i], full[i + 1]]  # the move and its 1.8 s stand
+    script = parse_script({"commands": cmds}, "held-out subset", cfg)
+    assert len(load_script(HELDOUT, cfg).commands) == 40  # the subset's source is the 20-move held-out script
+    res = run_sim2sim(policy, script, cfg)
+    moves = [c for c in res["commands"] if not c["standing"]]
+    assert [c["name"] for c in moves] == picked and not res["summary"]["fell"]
+    pos = np.array([c["position_error"] for c in moves])
+    head = np.array([abs(c["heading_error"]) for c in moves])
+    # measured 2026-12-17 (this subset, CPU): position 0.208 / 0.458 / 0.452 / 0.343 m (mean 0.365),
+    # heading 0.082 / 0.044 / 0.066 / 0.059 rad (mean 0.063); in the whole 20-move script 0.319 m / 0.106 rad
+    assert pos.mean() < 0.45 and pos.max() < 0.6
+    assert head.mean() < 0.11 and head.max() < 0.15
