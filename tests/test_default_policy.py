@@ -48,7 +48,7 @@ def test_demo_walks_on_the_default_policy(tmp_path, capsys):
 def test_heldout_moves_one_per_duration_within_bounds(policy):
     cfg = policy_env_config(policy)
     full = json.loads(HELDOUT.read_text())["commands"]
-    picked = ["p2p05", "p2p02", "p2p09", "p2p07"]  # 0.9, 1.8, 2.7 and 3.6 s; forward, backward, sideways, turning
+    picked = ["p2p05", "p2p02", "p2p09", "p2p07"]  # 0.9, 1.8, 2.7, 3.6 s; forward and backward, with sideways parts and turns
     cmds = []
     for name in picked:
         i = next(k for k, c in enumerate(full) if c.get("name") == name)
