@@ -141,7 +141,7 @@ def _git_commit(here=None) -> str | None:
 
 def _meta(args, env_source: str, device: str) -> dict:
     commit = _git_commit()
-    return {"policy": str(args.policy), "command": "p2p-mjx " + shlex.join(sys.argv[1:] if args._argv is None else args._argv),
+    return {"policy": str(args.policy), "command": "p2p-mjx " + shlex.join(getattr(args, "_argv", None) or sys.argv[1:]),
             "commit": commit, "device": device, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "env_config_source": env_source}
 
@@ -153,7 +153,6 @@ def _jax_device():
 
 
 def run(args):
-    args._argv = getattr(args, "_argv", None)
     _check_args(args)
     from p2p_mjx import eval_report
     if args.protocol == "results":

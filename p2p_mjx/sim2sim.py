@@ -383,12 +383,8 @@ def run_sim2sim(policy, script: CommandScript, cfg: EnvConfig = EnvConfig(), opt
             r["start"] = starts[i].tolist()
         if starts[i] is not None and r["completed"]:
             # rest pose: the end of the following standing periods (the settle stand after the last)
-            j = i
-            while j + 1 < n_cmd and script.commands[j + 1].standing and ends[j + 1] is not None:
-                j += 1
-            rest = final_pose if j == n_cmd - 1 and fell_at is None else ends[j]
-            if j + 1 < n_cmd and not script.commands[j + 1].standing:
-                rest = ends[j]
+            j = rest_entry(script, i, lambda k: fell_at is None if k == n_cmd else ends[k] is not None)
+            rest = final_pose if j == n_cmd else ends[j]
             r["error"] = _errors(starts[i], c.xi, rest)
             r["error_at_period_end"] = _errors(starts[i], c.xi, ends[i])
             e = r["error"]
@@ -398,9 +394,7 @@ def run_sim2sim(policy, script: CommandScript, cfg: EnvConfig = EnvConfig(), opt
     moves = [r for r in results if not r["standing"] and "error" in r]
     summary = {
         "fell": fell_at is not None, "fell_at_s": fell_at, "commands": n_cmd, "moves_scored": len(moves),
-        "mean_abs_error": ({a: float(np.mean([abs(r["error"][a]) for r in moves])) for a in ("x", "y", "heading")}
-                           if moves else None),
-        "mean_position_error": float(np.mean([r["position_error"] for r in moves])) if moves else None,
+        **move_means(moves),
         "sim_time_s": n_policy * ctrl.dt, "wall_time_s": wall,
         "real_time_factor": (n_policy * ctrl.dt) / wall if wall > 0 else None,
     }
@@ -455,6 +449,25 @@ def _close_video(renderer, frames, opts: SimOptions, note):
     if p.returncode:
         return {"path": None, "note": f"skipped: ffmpeg failed ({p.stderr.decode()[-200:]})"}
     return {"path": str(path), "frames": len(frames)}
+
+
+def rest_entry(script: CommandScript, i: int, done=None) -> int:
+    """The script entry whose end is command i's rest pose: i, or the last of the stands right after it
+    that completed (`done(j)`, default all); len(commands) = past the script, after the settle time
+    (when `done(len(commands))`)."""
+    j, n = i, len(script.commands)
+    done = done or (lambda j: True)
+    while j + 1 < n and script.commands[j + 1].standing and done(j + 1):
+        j += 1
+    return n if j == n - 1 and done(n) else j
+
+
+def move_means(moves) -> dict:
+    """Mean |error| per axis and mean |position| error over scored moves (None without any)."""
+    if not moves:
+        return {"mean_abs_error": None, "mean_position_error": None}
+    return {"mean_abs_error": {a: float(np.mean([abs(r["error"][a]) for r in moves])) for a in ("x", "y", "heading")},
+            "mean_position_error": float(np.mean([r["position_error"] for r in moves]))}
 
 
 def target_xy(start, dx, dy) -> np.ndarray:
@@ -626,7 +639,6 @@ def run(args) -> int:
             print("note: the CPU rollout has sensor noise / delay on; the MJX run has none")
         mjx = sim_gap.run_mjx_script(policy, script, cfg, seed=args.seed)
         from p2p_mjx.eval_cli import _jax_device, _meta  # the eval reports' header: command, commit, device, date
-        args._argv = getattr(args, "_argv", None)
         device = f"CPU rollout: {platform.machine()}, {os.cpu_count()} cores; MJX: {_jax_device()}"
         own = isinstance(getattr(policy, "config", None), dict) and "env" in policy.config
         meta = {**_meta(args, "the policy's own (config_json['env'])" if own else "EnvConfig defaults", device),

@@ -24,7 +24,7 @@ import pathlib
 import numpy as np
 
 from p2p_mjx.config import EnvConfig
-from p2p_mjx.sim2sim import CommandScript, _errors, target_xy, top_view_axes
+from p2p_mjx.sim2sim import CommandScript, _errors, move_means, rest_entry, target_xy, top_view_axes
 
 AXES = ("x", "y", "heading")
 
@@ -40,16 +40,6 @@ def script_arrays(script: CommandScript):
     xis = np.array([[c.xi for c in script.commands]], np.float32)
     Ts = np.array([[c.duration for c in script.commands]], np.float32)
     return xis, Ts
-
-
-def rest_entry(script: CommandScript, i: int, done=None) -> int:
-    """The script entry whose end is command i's rest pose: i, or the last of the stands right after it
-    that completed (`done(j)`, default all); len(commands) = past the script, after the settle time."""
-    j, n = i, len(script.commands)
-    done = done or (lambda j: True)
-    while j + 1 < n and script.commands[j + 1].standing and done(j + 1):
-        j += 1
-    return n if j == n - 1 and done(n) else j
 
 
 def score_poses(script: CommandScript, pose, schedule, fell, contact=None) -> list[dict]:
@@ -102,19 +92,12 @@ def run_mjx_script(policy, script: CommandScript, cfg: EnvConfig, seed: int = 0)
     moves = [r for r in cmds if not r["standing"] and "error" in r]
     fell = bool(np.any(L["fell"] > 0.5))
     summary = {"fell": fell, "fell_at_s": (float((np.argmax(L["fell"] > 0.5) + 1) * dt) if fell else None),
-               "commands": len(cmds), "moves_scored": len(moves), **_means(moves)}
+               "commands": len(cmds), "moves_scored": len(moves), **move_means(moves)}
     trace = {"t": [float(v) for v in (np.arange(n_steps) + 1) * dt], "x": L["pose"][:, 0].tolist(),
              "y": L["pose"][:, 1].tolist(), "yaw": L["pose"][:, 2].tolist()}
     return {"script": script.source, "summary": summary, "commands": cmds, "trace": trace,
             "options": {"dt": dt, "physics_dt": cfg.physics_dt, "substeps": cfg.substeps, "noise": False,
                         "randomization": False, "seed": seed}}
-
-
-def _means(moves) -> dict:
-    if not moves:
-        return {"mean_abs_error": None, "mean_position_error": None}
-    return {"mean_abs_error": {a: float(np.mean([abs(r["error"][a]) for r in moves])) for a in AXES},
-            "mean_position_error": float(np.mean([r["position_error"] for r in moves]))}
 
 
 def compare(cpu: dict, mjx: dict) -> dict:
