@@ -239,6 +239,12 @@ class PPOConfig(_Validated):
     policy_hidden: tuple[int, ...] = (512, 256, 128)
     value_hidden: tuple[int, ...] = (512, 256, 128)
     init_action_std: float = 1.0
+    # The policy's output layer starts with its Brax-initialized kernel x this (its bias is 0). 1.0 =
+    # Brax's init, which the recorded GPU runs used. Under a data-fitted observation normalizer that init
+    # gives mean |actions| ~0.5 (x 0.25 rad of PD-target offset) that vary with the observation: the robot
+    # flails and an 80-update smoke run gets worse (docs/BENCHMARKS.md, "The smoke run learns"). A small
+    # scale (0.01; Andrychowicz et al. 2021 recommend 100x smaller output weights) starts at the PD stand.
+    policy_init_scale: float = 1.0
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
@@ -270,6 +276,8 @@ class PPOConfig(_Validated):
     def validate(self):
         if self.num_envs <= 0 or self.unroll_length <= 0 or self.num_minibatches <= 0:
             raise ConfigError("PPOConfig: num_envs, unroll_length and num_minibatches must be > 0")
+        if not self.policy_init_scale > 0:
+            raise ConfigError(f"PPOConfig.policy_init_scale: must be > 0, got {self.policy_init_scale}")
         if (self.num_envs * self.unroll_length) % self.num_minibatches:
             raise ConfigError("PPOConfig.num_minibatches: must divide num_envs * unroll_length")
 

@@ -143,14 +143,27 @@ def state_shardings(mesh: Mesh, ts: TrainState):
                         spec, ts, is_leaf=lambda x: isinstance(x, P))
 
 
+def scale_policy_output(policy_params, scale: float):
+    """Brax's policy MLP for a state-independent std: hidden layers under "MLP_0", the mean-action layer
+    "Dense_0", the log std "std_logparam". The mean layer's kernel is multiplied by `scale`."""
+    if scale == 1.0:
+        return policy_params
+    p = policy_params["params"]
+    if "Dense_0" not in p or "kernel" not in p["Dense_0"]:
+        raise ValueError(f"policy params: no output layer Dense_0 to scale (layers: {sorted(p)})")
+    out = {**p["Dense_0"], "kernel": p["Dense_0"]["kernel"] * scale}
+    return {**policy_params, "params": {**p, "Dense_0": out}}
+
+
 def init_train_state(env, cfg: PPOConfig, mesh: Mesh, key=None) -> TrainState:
     """Fresh networks, optimizer and normalizer; num_envs robots reset and spread over the mesh."""
     check_batch(cfg, mesh.size)
     key = jax.random.PRNGKey(cfg.seed) if key is None else key
     key, k_pol, k_val, k_env = jax.random.split(key, 4)
     nets = make_networks(env.observation_size, env.action_size, cfg)
-    params = ppo_losses.PPONetworkParams(policy=nets.policy_network.init(k_pol),
-                                         value=nets.value_network.init(k_val))
+    params = ppo_losses.PPONetworkParams(
+        policy=scale_policy_output(nets.policy_network.init(k_pol), cfg.policy_init_scale),
+        value=nets.value_network.init(k_val))
     normalizer = running_statistics.init_state(
         {k: jnp.zeros((n,), jnp.float32) for k, n in env.observation_size.items()})
     robots = NamedSharding(mesh, P(AXIS))
@@ -328,6 +341,34 @@ def _make_train_step(env, cfg: PPOConfig, mesh: Mesh):
     step = jax.shard_map(local_step, mesh=mesh, in_specs=(_specs(True), P()), out_specs=(_specs(True), P()),
                          check_vma=False)
     return jax.jit(step, donate_argnums=0)
+
+
+def make_episode_returns(env, cfg: PPOConfig, num_robots: int, max_steps: int):
+    """`returns(params, normalizer, key, weights) -> (num_robots,)`: robots reset from `key`, each runs one
+    episode of at most `max_steps` policy steps with the sampled policy (as in training), summing its
+    reward up to and including its first done. The same key gives the same resets and action noise, so
+    two policies compared on one key differ only by what they learned (common random numbers)."""
+    nets = make_networks(env.observation_size, env.action_size, cfg)
+    dist = nets.parametric_action_distribution
+    v_step = jax.vmap(env.step, in_axes=(0, 0, None))
+
+    def returns(params, normalizer, key, weights):
+        k_reset, k_act = jax.random.split(key)
+        s = jax.vmap(env.reset)(jax.random.split(k_reset, num_robots))
+
+        def one_step(c, k):
+            s, ret, alive = c
+            a = dist.sample(nets.policy_network.apply(normalizer, params.policy, s.obs), k)
+            s = v_step(s, a, weights)
+            return (s, ret + alive * s.reward, alive * (1.0 - s.done)), None
+
+        init = (s, jnp.zeros(num_robots), jnp.ones(num_robots))
+        # step t's noise is fold_in(k_act, t): the same for every max_steps, so a longer rollout only adds steps
+        keys = jax.vmap(lambda t: jax.random.fold_in(k_act, t))(jnp.arange(max_steps))
+        (_, ret, _), _ = jax.lax.scan(one_step, init, keys)
+        return ret
+
+    return jax.jit(returns)
 
 
 def make_deterministic_policy(env_or_sizes, cfg: PPOConfig):

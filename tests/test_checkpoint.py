@@ -65,7 +65,7 @@ def test_compact_checkpoint_resumes_training_state_without_env_states():
 @pytest.mark.slow
 def test_smoke_resume_equals_one_go():
     env_cfg, ppo_cfg = smoke_cfgs()
-    a, b = _resume_equivalence(smoke_env(), env_cfg, ppo_cfg, ppo_cfg.num_updates)  # 4 vs 2 + 2
+    a, b = _resume_equivalence(smoke_env(), env_cfg, ppo_cfg, 4)  # 4 vs 2 + 2 (smoke.gin's 80 would take minutes)
     assert _max_diff(a.state.params, b.state.params) <= 1e-6
 
 

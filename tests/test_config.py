@@ -23,7 +23,10 @@ def test_gin_files_load(name):
     env, ppo = load_gin([CONFIGS / f"{name}.gin"])
     assert isinstance(env, EnvConfig)
     if name == "smoke":
-        assert ppo.num_envs == 16 and env.episode_length_s == 2.0 and env.episode_steps == 200
+        assert ppo.num_envs == 32 and env.episode_length_s == 2.0 and env.episode_steps == 200
+        assert ppo.policy_init_scale == 0.01 and ppo.entropy_coef == 0.0  # what makes it learn (test_ppo)
+    else:
+        assert ppo.policy_init_scale == 1.0  # Brax's init: the recorded runs' configs are unchanged
     w = env.rewards
     coarse = name.startswith("fast_coarse")
     if name in ("fast_prior", "fast_reflike_prior") or coarse:

@@ -1,4 +1,5 @@
-"""PPO loop: the adaptive-KL rule, init std, no recompiles, NaN guard, multi-device, learning."""
+"""PPO loop: the adaptive-KL rule, init std and init scale, no recompiles, NaN guard, multi-device,
+learning (toy env and the real env at smoke size)."""
 from __future__ import annotations
 
 import dataclasses
@@ -38,6 +39,42 @@ def test_initial_action_std_is_the_configs():
             {k: jnp.zeros(n) for k, n in env.observation_size.items()}), p,
             {"state": jnp.ones((3, env.observation_size["state"]))})
         np.testing.assert_allclose(nets.parametric_action_distribution.create_dist((loc, scale)).scale, std, rtol=1e-6)
+
+
+def test_policy_init_scale_shrinks_only_the_mean_layer():
+    """policy_init_scale = 0.01: same key, the mean layer's kernel is 0.01 x Brax's and every other leaf
+    (hidden layers, log std, value net) is unchanged; the bias is 0, so the mean action is 0.01 x too."""
+    env, mesh = toy_env(), ppo.make_mesh()
+    a = ppo.init_train_state(env, TOY_CFG, mesh)
+    b = ppo.init_train_state(env, dataclasses.replace(TOY_CFG, policy_init_scale=0.01), mesh)
+    pa, pb = a.params.policy["params"], b.params.policy["params"]
+    np.testing.assert_allclose(pb["Dense_0"]["kernel"], 0.01 * pa["Dense_0"]["kernel"], rtol=1e-6)
+    assert not np.any(pa["Dense_0"]["bias"]) and not np.any(pb["Dense_0"]["bias"])
+    same = jax.tree.map(lambda x, y: bool(np.array_equal(x, y)),
+                        {**pa, "Dense_0": None}, {**pb, "Dense_0": None})
+    assert all(jax.tree.leaves(same)) and len(jax.tree.leaves(same)) == 5  # 2 hidden x (kernel, bias) + log std
+    assert all(jax.tree.leaves(jax.tree.map(lambda x, y: bool(np.array_equal(x, y)), a.params.value, b.params.value)))
+    act = ppo.make_deterministic_policy((env.observation_size, env.action_size), TOY_CFG)
+    obs = jax.random.normal(jax.random.PRNGKey(3), (4, env.observation_size["state"]))
+    np.testing.assert_allclose(act(b.params.policy, a.normalizer, obs), 0.01 * act(a.params.policy, a.normalizer, obs),
+                               rtol=1e-5, atol=1e-9)
+    with pytest.raises(ValueError, match="PPOConfig.policy_init_scale: must be > 0"):
+        dataclasses.replace(TOY_CFG, policy_init_scale=0.0)
+
+
+def test_episode_returns_stop_at_the_first_done():
+    """Toy episodes of 3 steps: 6 steps of rollout sum the same rewards as 3 (the next episode's are not
+    counted), 2 steps sum less; the same key repeats exactly (common random numbers), another does not."""
+    from toy_env import ToyEnv
+    env, mesh = ToyEnv(episode_steps=3), ppo.make_mesh()
+    ts = ppo.init_train_state(env, TOY_CFG, mesh)
+    w, k = env.default_weights(), jax.random.PRNGKey(5)
+    r = {n: np.asarray(ppo.make_episode_returns(env, TOY_CFG, 8, n)(ts.params, ts.normalizer, k, w)) for n in (2, 3, 6)}
+    np.testing.assert_allclose(r[6], r[3], rtol=1e-6)
+    assert not np.allclose(r[2], r[3])
+    again = ppo.make_episode_returns(env, TOY_CFG, 8, 3)
+    np.testing.assert_array_equal(again(ts.params, ts.normalizer, k, w), r[3])
+    assert not np.allclose(again(ts.params, ts.normalizer, jax.random.PRNGKey(6), w), r[3])
 
 
 def test_time_outs_are_bootstrapped_and_falls_are_not():
@@ -176,19 +213,33 @@ def test_two_devices_same_algorithm(toy_run):
 
 
 @pytest.mark.slow
-def test_smoke_config_trains_on_the_real_env():
-    """The real env with experiments/configs/smoke.gin runs end to end with finite losses and reports
-    every reward term and tracking error. Learning is asserted on the toy env above: in the ~1e4-5e4
-    env steps a 2-core CI can afford, the walker's episode return does not move measurably (measured:
-    count-weighted return 2.72 over updates 1-100 vs 2.73 over 301-400 of a 400-update smoke run)."""
+def test_smoke_config_learns_on_the_real_env():
+    """experiments/configs/smoke.gin (32 robots x 16 steps, 80 updates, 4.1e4 env steps) trains the real
+    MJX env end to end, reports every reward term and tracking error, and learns: 64 robots' mean
+    episode return (2 s episodes, sampled policy, the same resets and action noise for both) is >= 1.1x
+    the untrained policy's. Margin: measured ratios 1.48/1.40 (seed 0, eval keys 7/8), 1.16/1.15 (seed 1),
+    1.34/1.36 (seed 2), each with a paired standard error of 0.05-0.07; with smoke.gin's earlier entropy
+    bonus and learning rate (0.01, 3e-4) the same seeds gave 0.63-0.97, with Brax's output-layer init
+    0.73-0.87 (`python experiments/smoke_learning.py`; docs/BENCHMARKS.md, "The smoke run learns")."""
     env_cfg, ppo_cfg = smoke_cfgs()
-    r = train(tmpdir("smoke_train"), env_cfg, ppo_cfg, num_updates=6, env=smoke_env(), progress=False,
-              tensorboard=False)
+    env, mesh = smoke_env(), ppo.make_mesh()
+    start = ppo.init_train_state(env, ppo_cfg, mesh)  # what train() starts from: the config's seed
+    untrained = jax.tree.map(np.array, (start.params, start.normalizer))
+    r = train(tmpdir("smoke_train"), env_cfg, ppo_cfg, env=env, progress=False, tensorboard=False,
+              return_state=True)
     h = r.history
-    assert len(h) == 6 and all(np.isfinite(row["loss/total_loss"]) and np.isfinite(row["reward/total"]) for row in h)
+    assert r.update == len(h) == 80
+    assert all(np.isfinite(row["loss/total_loss"]) and np.isfinite(row["reward/total"]) for row in h)
     names = set(h[0])
     assert {f"reward/{k}" for k in env_cfg.rewards.as_dict()} <= names
     assert any(k.startswith("err/position") for k in names) and any(k.startswith("err/heading") for k in names)
+    steps = env_cfg.episode_steps
+    returns = ppo.make_episode_returns(env, ppo_cfg, 64, steps)
+    key, w = jax.random.PRNGKey(7), env.default_weights()
+    before = np.asarray(returns(*untrained, key, w))
+    after = np.asarray(returns(r.state.params, r.state.normalizer, key, w))
+    assert np.all(np.isfinite(before)) and before.mean() > 0  # the stand with noise earns something
+    assert after.mean() >= 1.1 * before.mean(), (before.mean(), after.mean())
 
 
 def test_event_means_average_over_moves_not_steps():

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from p2p_mjx import sweep
+from p2p_mjx import ppo, sweep
 from p2p_mjx.config import ConfigError, EnvConfig, RewardWeights
 from p2p_mjx.train import train
 from train_fixtures import SMOKE_GIN, TOY_CFG, smoke_cfgs, smoke_env, tmpdir, toy_env
@@ -41,14 +41,22 @@ def _max_diff(a, b):
                zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
-def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_fn, init_from=None):
+def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_fn, init_from=None, atol=1e-5,
+                                rel_to_moved=None):
+    """Variant k's parameters equal the single run's within atol, or, with rel_to_moved, within that
+    fraction of how far the single run moved them from their initial values (a fresh run's)."""
     for k, (w, s) in enumerate(zip(ws, seeds)):
         single = train(tmpdir("single"), env_cfg, dataclasses.replace(ppo_cfg, seed=s), num_updates=n, env=env,
                        weights=weights_fn(w), progress=False, tensorboard=False, return_state=True,
                        init_from=init_from)
         assert jax.tree.structure(single.state.params) == jax.tree.structure(r.params(k))
         d = _max_diff(single.state.params, r.params(k))
-        assert d < 1e-5, (k, d)
+        if rel_to_moved is None:
+            assert d < atol, (k, d)
+        else:
+            start = ppo.init_train_state(env, dataclasses.replace(ppo_cfg, seed=s), ppo.make_mesh()).params
+            moved = _max_diff(single.state.params, start)
+            assert d < rel_to_moved * moved, (k, d, moved)
         np.testing.assert_allclose(np.asarray(single.state.normalizer.mean["state"]),
                                    np.asarray(sweep.unstack(r.state.normalizer, k).mean["state"]), atol=1e-5)
         h1, h2 = single.history[-1], r.variants[k].history[-1]
@@ -128,7 +136,11 @@ def smoke_sweep():
 def test_smoke_sweep_equals_single_runs(smoke_sweep):
     r, ws, seeds = smoke_sweep
     env_cfg, ppo_cfg = smoke_cfgs()
-    _check_equal_to_single_runs(r, smoke_env(), env_cfg, ppo_cfg, ws, seeds, 2, sweep.as_weights)
+    # The vmapped and the single program round differently (batched vs unbatched reductions); over 2
+    # updates of 16 Adam steps (smoke.gin) the contact dynamics and Adam carry that into the parameters:
+    # measured 4.0e-5 and 1.0e-4 for variants 0 / 1, i.e. 0.2-0.6 % of the 1.7e-2 that training moved
+    # them, while the two variants end 0.61 apart (smoke.gin's earlier 2 x 4 steps stayed within 1e-5)
+    _check_equal_to_single_runs(r, smoke_env(), env_cfg, ppo_cfg, ws, seeds, 2, sweep.as_weights, rel_to_moved=0.02)
 
 
 @pytest.mark.slow
@@ -189,7 +201,7 @@ _MULTI = r"""
 import dataclasses, json, sys, jax, numpy as np
 sys.path.insert(0, {tests!r})
 from train_fixtures import TOY_CFG, tmpdir, toy_env
-from p2p_mjx import sweep
+from p2p_mjx import ppo, sweep
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.train import train
 assert jax.device_count() == 2
