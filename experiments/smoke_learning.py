@@ -64,6 +64,7 @@ def main(argv=None) -> list[dict]:
     steps = env_cfg.episode_steps
     returns = ppo.make_episode_returns(env, ppo_cfg, a.robots, steps)
     w = env.default_weights()
+    act = ppo.make_deterministic_policy((env.observation_size, env.action_size), ppo_cfg)  # seed-independent
     rows, t0 = [], time.time()
     for seed in a.seeds:
         cfg = dataclasses.replace(ppo_cfg, seed=seed)
@@ -73,7 +74,6 @@ def main(argv=None) -> list[dict]:
                   tensorboard=False, return_state=True)
         # the untrained network's mean action on the run's last observations, through the normalizer the
         # run fitted (what it would output once the normalizer has seen data) and through its initial one
-        act = ppo.make_deterministic_policy((env.observation_size, env.action_size), cfg)
         obs = r.state.env_state.obs[ppo.POLICY_OBS]
         a_fit = float(np.mean(np.abs(act(untrained[0].policy, r.state.normalizer, obs))))
         a_init = float(np.mean(np.abs(act(untrained[0].policy, untrained[1], obs))))

@@ -138,8 +138,8 @@ def test_smoke_sweep_equals_single_runs(smoke_sweep):
     env_cfg, ppo_cfg = smoke_cfgs()
     # The vmapped and the single program round differently (batched vs unbatched reductions); over 2
     # updates of 16 Adam steps (smoke.gin) the contact dynamics and Adam carry that into the parameters:
-    # measured 4.0e-5 and 1.0e-4 for variants 0 / 1, i.e. 0.2-0.6 % of the 1.7e-2 that training moved
-    # them, while the two variants end 0.61 apart (smoke.gin's earlier 2 x 4 steps stayed within 1e-5)
+    # 4.0e-5 and 1.0e-4 for variants 0 / 1 in a one-off check (2-core CPU, 2026-12-17), 0.2-0.6 % of the
+    # 1.7e-2 that training moved them, the variants 0.61 apart (smoke.gin's earlier 2 x 4 steps: < 1e-5)
     _check_equal_to_single_runs(r, smoke_env(), env_cfg, ppo_cfg, ws, seeds, 2, sweep.as_weights, rel_to_moved=0.02)
 
 
