@@ -32,7 +32,8 @@ def test_reset_period_standing_or_moving(reset_moving):
         assert n == pytest.approx(round(n)) and round(n) >= 1
         if reset_moving:  # displacement = velocity x T within the sampler's ranges
             v = np.asarray(c.xi0) / float(c.T0)
-            assert CFG.vx_range[0] <= v[0] <= CFG.vx_range[1] and CFG.wz_range[0] <= v[2] <= CFG.wz_range[1]
+            assert CFG.vx_range[0] <= v[0] <= CFG.vx_range[1] and CFG.vy_range[0] <= v[1] <= CFG.vy_range[1]
+            assert CFG.wz_range[0] <= v[2] <= CFG.wz_range[1]
             assert bool(c.first_leg) == (float(c.xi0[1]) <= CFG.first_leg_threshold)
 
 
@@ -148,8 +149,10 @@ def test_processed_targets_zero_while_standing():
                   jnp.array([3.0, -1.0]), jnp.float32(-0.5), jnp.array([0.2, -0.1]), jnp.float32(0.4))
     p_hat, p_end, th_hat, th_end, v_des, w_des, v_f, w_f, standing = (np.asarray(x) for x in out)
     assert standing
-    np.testing.assert_allclose(p_hat, [1.0, 2.0]) and np.testing.assert_allclose(p_end, [1.0, 2.0])
-    np.testing.assert_allclose(v_des, 0.0) and np.testing.assert_allclose(w_des, 0.0)
+    np.testing.assert_allclose(p_hat, [1.0, 2.0])
+    np.testing.assert_allclose(p_end, [1.0, 2.0])
+    np.testing.assert_allclose(v_des, 0.0)
+    np.testing.assert_allclose(w_des, 0.0)
     assert th_hat == pytest.approx(0.3) and th_end == pytest.approx(0.3)
     np.testing.assert_allclose(v_f, [0.11, -0.055], atol=1e-6)  # only the low-pass decay 0.55
     assert w_f == pytest.approx(0.22)
@@ -179,7 +182,8 @@ def test_scripted_commands_via_env(env_det):
     assert float(batch.cmd.T0[0]) == pytest.approx(1.8)
     assert bool(batch.cmd.first_leg[0])  # py0 = -0.1 <= -0.01: right leg first
     # past the script's end: stand for one gait period at a time
-    np.testing.assert_allclose(batch.cmd.xi1[0], 0.0) and np.testing.assert_allclose(batch.cmd.T1[0], 0.9)
+    np.testing.assert_allclose(batch.cmd.xi1[0], 0.0)
+    np.testing.assert_allclose(batch.cmd.T1[0], 0.9)
     assert not bool(batch.targets.standing[0])
     # p_end = start + Rz(start_yaw) (0.4, -0.1)
     R = np.array([[np.cos(batch.cmd.start_yaw[0]), -np.sin(batch.cmd.start_yaw[0])],

@@ -1,6 +1,6 @@
 """The jitted, vmapped env (issue 2 acceptance): 300 NaN-free steps over 8 robots, identical pytree
 structure for reset/step/auto_reset, no recompilation (also when the reward weights change),
-observation shapes, non-negative reward, time-out truncation."""
+observation shapes, non-negative reward, falls ending episodes that auto-reset restarts, time-out truncation."""
 from __future__ import annotations
 
 import jax
@@ -23,7 +23,7 @@ def rollout(env_default):
     st = ce.reset(ce.keys(0))
     s0 = st
     key = jax.random.PRNGKey(1)
-    bad, rmin, dones, stepped = [], np.inf, 0, None
+    bad, rmin, dones, stepped, restarted = [], np.inf, 0, None, []
     for t in range(300):
         key, k = jax.random.split(key)
         st = ce.step(st, 0.5 * jax.random.normal(k, (N_ROBOTS, 12)), ce.weights)
@@ -33,14 +33,23 @@ def rollout(env_default):
             if not np.all(np.isfinite(np.asarray(x))):
                 bad.append((t, name))
         rmin = min(rmin, float(st.reward.min()))
-        dones += int(st.done.sum())
+        done = np.asarray(st.done) > 0
+        dones += int(done.sum())
         st = ce.auto_reset(st)
-    return dict(reset=s0, stepped=stepped, final=st, bad=bad, rmin=rmin, dones=dones)
+        if done.any():  # the episodes that ended start over: step count 0, base back at the reset height
+            restarted.append(bool(np.all(np.asarray(st.info["steps"])[done] == 0)
+                                  and np.allclose(np.asarray(st.data.qpos)[done, 2], np.asarray(s0.data.qpos)[0, 2])))
+    return dict(reset=s0, stepped=stepped, final=st, bad=bad, rmin=rmin, dones=dones, restarted=restarted)
 
 
 def test_300_steps_no_nan(rollout):
     assert rollout["bad"] == []
-    assert np.all(np.asarray(rollout["final"].info["steps"]) <= 300)
+
+
+def test_falls_end_episodes_and_auto_reset_restarts_them(rollout):
+    # random actions (std 0.5) topple robots well inside 3 s; each one that ends starts a fresh episode
+    assert rollout["dones"] > 0
+    assert len(rollout["restarted"]) > 0 and all(rollout["restarted"])
 
 
 def test_total_reward_nonnegative(rollout):

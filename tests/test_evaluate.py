@@ -161,6 +161,7 @@ def test_continuous(all_out):
     assert m["figures"] == ["fig5_tracking.png"]
     P, F, C = a["traj_pose"], a["traj_fell"], a["traj_contact"]
     assert np.all(np.isclose(a["Ts"][:, :5], MOVE)) and np.all(a["xis"][:, 5] == 0)
+    scored = 0
     for k in range(5):
         row = m["commands"][k]
         assert {"x_mean", "x_std", "y_mean", "y_std", "heading_mean", "heading_std", "x_abs_mean", "fall_rate",
@@ -184,6 +185,8 @@ def test_continuous(all_out):
             _close(row["steps_mean"], float(np.mean(steps)))
         else:
             assert row["x_mean"] is None
+        scored += bool(errs)
+    assert scored >= 1  # the recomputation above ran for at least one command
     largest = [abs(c["x_mean"]) for c in m["commands"] if c["x_mean"] is not None]
     _close(m["largest_abs_mean_x"], max(largest) if largest else None)
 
@@ -204,7 +207,9 @@ def test_robustness(all_out):
         _close(pt["heading_err_mean"], float(np.mean([abs(r["err"][2]) for r in ok])) if ok else None)
     # the push is really applied: the base velocity jumps by about the push at push_step
     t = int(m["push_step"])
-    for i in np.nonzero((names[which] == "push") & (values[which] == 1.0))[0]:
+    pushed = np.nonzero((names[which] == "push") & (values[which] == 1.0))[0]
+    assert len(pushed) == 4
+    for i in pushed:
         jump = np.linalg.norm(a["traj_vxy"][i, t] - a["traj_vxy"][i, t - 1])
         assert jump > 0.5, jump
     assert np.all(np.isnan(a["mu"][names[which] != "friction"])) and np.all(a["mu"][names[which] == "friction"] == np.float32(0.3))
@@ -226,6 +231,7 @@ def test_hardware(all_out):
         if not a["fell"][i]:
             errs.append(np.abs(e))
     assert r["fall_rate"] == pytest.approx(np.mean(fell))
+    assert errs, "no hardware rollout stood to the reading: the recomputation would check nothing"
     if errs:
         E = np.array(errs)
         for j, ax in enumerate(("x", "y", "heading")):

@@ -56,9 +56,9 @@ def test_stance_schedule(xp):
     np.testing.assert_array_equal(S(0.75, True), [0, 1])
     np.testing.assert_array_equal(S(0.25, False), [0, 1])  # mirrored: left swings first
     np.testing.assert_array_equal(S(0.75, False), [1, 0])
-    # double support where |sin 2 pi phi_g| < 0.01: phi_g = 0.001 -> sin = 0.00628; 0.5 and 0.0015 inside,
+    # double support where |sin 2 pi phi_g| < 0.01: phi_g = 0.001 -> sin = 0.00628; 0.0015 and 0.5015 -> 0.00942 inside,
     # 0.002 -> 0.01257 outside
-    for p in (0.0, 0.001, 0.5, 0.5015, 0.999):
+    for p in (0.0, 0.001, 0.0015, 0.5, 0.5015, 0.999):
         np.testing.assert_array_equal(S(p, True), [1, 1])
     np.testing.assert_array_equal(S(0.002, True), [1, 0])
     np.testing.assert_array_equal(S(0.502, False), [1, 0])

@@ -136,7 +136,12 @@ def test_noise_std(env_default):
         if np.all(np.asarray(s) == 0):
             np.testing.assert_array_equal(x, 0.0, err_msg=k)  # none on u and a
             continue
-        z = x / (level * np.broadcast_to(s, x.shape[1:]))  # pooled, normalized: std 1
-        # n >= 192 samples -> std of the sample std ~ 1/sqrt(2n) <= 0.05: allow 0.2
-        assert abs(z.std() - 1.0) < 0.2, (k, z.std())
-        assert abs(z.mean()) < 0.3, k
+        z = x / (level * np.broadcast_to(s, x.shape[1:]))  # normalized: std 1
+        # ankles and the other joints apart, so a lost x3 (ankle std 1/3 of the expected) cannot hide in a
+        # pooled std; n samples -> std of the sample std ~ 1/sqrt(2n): allow 4 of those (0.10-0.20)
+        groups = {"ankle": f == 3, "other": f == 1} if z.shape[1] == 12 else {"all": np.ones(z.shape[1], bool)}
+        for g, cols in groups.items():
+            zg = z[:, cols]
+            tol = 4.0 / np.sqrt(2 * zg.size)
+            assert abs(zg.std() - 1.0) < tol, (k, g, zg.std(), tol)
+            assert abs(zg.mean()) < 0.3, (k, g)

@@ -156,12 +156,16 @@ def test_weights_are_an_argument_not_a_constant(toy_run):
     step = ppo.make_train_step(env, TOY_CFG, mesh)
     assert step is ppo.make_train_step(env, TOY_CFG, mesh)  # per-env cache: no re-trace
     ts = r.state
+    twin = jax.tree.map(jnp.copy, ts)  # the same state twice: step donates its argument
     w = env.default_weights()
     n0 = step._cache_size()
-    ts, m1 = step(ts, w)
-    ts, m2 = step(ts, {k: v * 3.0 for k, v in w.items()})
+    _, m1 = step(ts, w)
+    _, m3 = step(twin, {k: v * 3.0 for k, v in w.items()})
     assert step._cache_size() == n0  # same compilation for new weight values
-    assert float(m2["reward/effort"]) != float(m1["reward/effort"])
+    # the toy's actions do not depend on the weights, so the same rollout logs exactly 3x each weighted term
+    for k in ("reward/effort", "reward/position"):
+        assert float(m1[k]) != 0.0, k
+        assert float(m3[k]) == pytest.approx(3.0 * float(m1[k]), rel=1e-5), k
 
 
 def test_nan_guard_keeps_last_good_checkpoint():

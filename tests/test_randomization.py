@@ -74,7 +74,8 @@ def test_sample_disabled_is_nominal():
     mx = mjx.put_model(m)
     p = randomization.sample(jax.random.PRNGKey(0), mx, RandomizationConfig(enabled=False), spec.base_body_id,
                              spec.foot_geom_ids, spec.floor_geom_id)
-    np.testing.assert_array_equal(p.kp_scale, 1.0) and np.testing.assert_array_equal(p.com_offset, 0.0)
+    np.testing.assert_array_equal(p.kp_scale, 1.0)
+    np.testing.assert_array_equal(p.com_offset, 0.0)
     assert int(p.pd_delay) == 0 and float(p.base_mass) == pytest.approx(m.body_mass[spec.base_body_id])
     np.testing.assert_allclose(p.body_mass, m.body_mass, rtol=1e-6)
 
@@ -95,5 +96,8 @@ def test_deterministic_when_off(env_det):
     for x, y in zip(l1, l2):
         np.testing.assert_array_equal(np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x),
                                       np.asarray(jax.random.key_data(y) if jnp.issubdtype(y.dtype, jax.dtypes.prng_key) else y))
-    # and the robots differ from each other only through their commands: same physics start
+    # and the robots differ from each other only through their commands: the same physics for all
     np.testing.assert_array_equal(np.asarray(s1.params.kp_scale), 1.0)
+    for name, x in zip(jax.tree_util.tree_flatten_with_path(s1.params)[0], jax.tree.leaves(s1.params)):
+        x = np.asarray(x)
+        np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape), err_msg=jax.tree_util.keystr(name[0]))

@@ -44,7 +44,8 @@ def _max_diff(a, b):
 def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_fn, init_from=None, atol=1e-5,
                                 rel_to_moved=None):
     """Variant k's parameters equal the single run's within atol, or, with rel_to_moved, within that
-    fraction of how far the single run moved them from their initial values (a fresh run's)."""
+    fraction of how far the single run moved them from their initial values (a fresh run's); likewise
+    the observation normalizer's mean (within atol, or that fraction of each observation's std)."""
     for k, (w, s) in enumerate(zip(ws, seeds)):
         single = train(tmpdir("single"), env_cfg, dataclasses.replace(ppo_cfg, seed=s), num_updates=n, env=env,
                        weights=weights_fn(w), progress=False, tensorboard=False, return_state=True,
@@ -57,11 +58,23 @@ def _check_equal_to_single_runs(r, env, env_cfg, ppo_cfg, ws, seeds, n, weights_
             start = ppo.init_train_state(env, dataclasses.replace(ppo_cfg, seed=s), ppo.make_mesh()).params
             moved = _max_diff(single.state.params, start)
             assert d < rel_to_moved * moved, (k, d, moved)
-        np.testing.assert_allclose(np.asarray(single.state.normalizer.mean["state"]),
-                                   np.asarray(sweep.unstack(r.state.normalizer, k).mean["state"]), atol=1e-5)
-        h1, h2 = single.history[-1], r.variants[k].history[-1]
-        for key in ("reward/total", "loss/total_loss", "episode/length"):
-            assert h2[key] == pytest.approx(h1[key], rel=1e-4, abs=1e-5), key
+        m1 = np.asarray(single.state.normalizer.mean["state"])
+        m2 = np.asarray(sweep.unstack(r.state.normalizer, k).mean["state"])
+        if rel_to_moved is None:
+            np.testing.assert_allclose(m1, m2, atol=1e-5)
+        else:  # later rollouts start from those rounding-apart parameters: observation means within the
+            # same fraction of each observation's spread
+            std = np.asarray(single.state.normalizer.std["state"])
+            worst = float(np.max(np.abs(m1 - m2) / (std + 1e-6)))
+            print(f"variant {k}: params {d:.2e} of {moved:.2e} moved; obs mean {worst:.2e} of its std")
+            assert worst < rel_to_moved, (k, worst)
+        # the logged metrics: the first update rolls out the same parameters (rounding only); the last one
+        # rolls out parameters that are apart by the fraction above, within that fraction too
+        checks = [(-1, 1e-4)] if rel_to_moved is None else [(0, 1e-4), (-1, rel_to_moved)]
+        for i, rel in checks:
+            h1, h2 = single.history[i], r.variants[k].history[i]
+            for key in ("reward/total", "loss/total_loss", "episode/length"):
+                assert h2[key] == pytest.approx(h1[key], rel=rel, abs=1e-5), (i, key, h1[key], h2[key])
     # variants really differ (own seed / weights): not one run copied K times
     assert _max_diff(r.params(0), r.params(1)) > 1e-4
 
@@ -137,10 +150,13 @@ def test_smoke_sweep_equals_single_runs(smoke_sweep):
     r, ws, seeds = smoke_sweep
     env_cfg, ppo_cfg = smoke_cfgs()
     # The vmapped and the single program round differently (batched vs unbatched reductions); over 2
-    # updates of 16 Adam steps (smoke.gin) the contact dynamics and Adam carry that into the parameters:
-    # 4.0e-5 and 1.0e-4 for variants 0 / 1 in a one-off check (2-core CPU, 2026-12-17), 0.2-0.6 % of the
-    # 1.7e-2 that training moved them, the variants 0.61 apart (smoke.gin's earlier 2 x 4 steps: < 1e-5)
-    _check_equal_to_single_runs(r, smoke_env(), env_cfg, ppo_cfg, ws, seeds, 2, sweep.as_weights, rel_to_moved=0.02)
+    # updates of 16 Adam steps (smoke.gin) the contact dynamics and Adam carry that into the parameters,
+    # by an amount that depends on the CPU's code generation: 4.0e-5 / 1.0e-4 for variants 0 / 1 (0.2-0.6 %
+    # of the 1.7e-2 that training moved them) in one checkout, 5.0e-5 / 1.2e-3 (0.3 / 7.4 %) in another
+    # (2-core CPUs, 2026-12-17; printed with -s), the variants 0.61 apart (earlier 2 x 4 steps: < 1e-5). The
+    # bound is loose; what pins the variants to their own weights and seeds is the first update's logged
+    # reward and loss, which must agree to 1e-4 (same parameters rolled out), and the toy sweep's 1e-5.
+    _check_equal_to_single_runs(r, smoke_env(), env_cfg, ppo_cfg, ws, seeds, 2, sweep.as_weights, rel_to_moved=0.25)
 
 
 @pytest.mark.slow
