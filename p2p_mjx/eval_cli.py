@@ -146,10 +146,22 @@ def _meta(args, env_source: str, device: str) -> dict:
             "env_config_source": env_source}
 
 
+def host_cpu() -> str:
+    """The processor model and core count, for report headers (JAX calls every CPU just "cpu")."""
+    import platform
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
+    except OSError:
+        pass
+    return f"{model or platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+
+
 def _jax_device():
     import jax
     d = jax.devices()[0]
-    return f"{d.platform}: {d.device_kind}"
+    return f"cpu: {host_cpu()}" if d.platform == "cpu" else f"{d.platform}: {d.device_kind}"
 
 
 def run(args):
@@ -176,7 +188,7 @@ def run(args):
     out = pathlib.Path(args.out)
     protos = SIMULATED if args.protocol == "all" else (args.protocol,)
     mjx = any(p != "hardware" for p in protos)
-    device = _jax_device() if mjx else f"cpu: {os.cpu_count()} cores (CPU MuJoCo)"
+    device = _jax_device() if mjx else f"cpu: {host_cpu()} (CPU MuJoCo)"
     meta = _meta(args, env_source, device)
     results = {}
     for proto in protos:

@@ -43,7 +43,6 @@ import json
 import math
 import os
 import pathlib
-import platform
 import shutil
 import subprocess
 import time
@@ -638,8 +637,8 @@ def run(args) -> int:
         if args.noise or args.delay_ms:
             print("note: the CPU rollout has sensor noise / delay on; the MJX run has none")
         mjx = sim_gap.run_mjx_script(policy, script, cfg, seed=args.seed)
-        from p2p_mjx.eval_cli import _jax_device, _meta  # the eval reports' header: command, commit, device, date
-        device = f"CPU rollout: {platform.machine()}, {os.cpu_count()} cores; MJX: {_jax_device()}"
+        from p2p_mjx.eval_cli import _jax_device, _meta, host_cpu  # the reports' header: command, commit, device, date
+        device = f"CPU rollout: {host_cpu()}; MJX: {_jax_device()}"
         own = isinstance(getattr(policy, "config", None), dict) and "env" in policy.config
         meta = {**_meta(args, "the policy's own (config_json['env'])" if own else "EnvConfig defaults", device),
                 "policy": str(args.policy or DEFAULT_POLICY), "script": str(args.commands),

@@ -369,3 +369,16 @@ def test_commit_is_marked_dirty_when_tracked_files_differ(tmp_path):
     (tmp_path / "f.txt").write_text("b")
     assert _git_commit(tmp_path) == head + "+dirty"
     assert _git_commit(tmp_path / "missing") is None
+
+
+def test_report_device_names_the_cpu(monkeypatch, tmp_path):
+    """Report headers name the processor and its cores, not JAX's bare "cpu: cpu"."""
+    import os
+
+    from p2p_mjx import eval_cli
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: Test CPU 9000\nflags\t\t: fpu\n")
+    real_open = open
+    monkeypatch.setattr("builtins.open", lambda p, *a, **k: real_open(info if p == "/proc/cpuinfo" else p, *a, **k))
+    assert eval_cli.host_cpu() == f"Test CPU 9000, {os.cpu_count()} cores"
+    assert eval_cli._jax_device() == f"cpu: Test CPU 9000, {os.cpu_count()} cores"  # the suite runs on CPU JAX
