@@ -232,11 +232,10 @@ def test_hardware(all_out):
             errs.append(np.abs(e))
     assert r["fall_rate"] == pytest.approx(np.mean(fell))
     assert errs, "no hardware rollout stood to the reading: the recomputation would check nothing"
-    if errs:
-        E = np.array(errs)
-        for j, ax in enumerate(("x", "y", "heading")):
-            _close(r[f"{ax}_abs_mean"], float(E[:, j].mean()))
-            _close(r[f"{ax}_abs_std"], float(E[:, j].std()))
+    E = np.array(errs)
+    for j, ax in enumerate(("x", "y", "heading")):
+        _close(r[f"{ax}_abs_mean"], float(E[:, j].mean()))
+        _close(r[f"{ax}_abs_std"], float(E[:, j].std()))
     np.testing.assert_allclose(a["xi"], np.array(m["velocities"]) * 0.9)
 
 

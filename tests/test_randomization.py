@@ -98,6 +98,6 @@ def test_deterministic_when_off(env_det):
                                       np.asarray(jax.random.key_data(y) if jnp.issubdtype(y.dtype, jax.dtypes.prng_key) else y))
     # and the robots differ from each other only through their commands: the same physics for all
     np.testing.assert_array_equal(np.asarray(s1.params.kp_scale), 1.0)
-    for name, x in zip(jax.tree_util.tree_flatten_with_path(s1.params)[0], jax.tree.leaves(s1.params)):
+    for path, x in jax.tree_util.tree_flatten_with_path(s1.params)[0]:
         x = np.asarray(x)
-        np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape), err_msg=jax.tree_util.keystr(name[0]))
+        np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape), err_msg=jax.tree_util.keystr(path))
