@@ -9,7 +9,9 @@
 #                      20) in one program vs one after another (SWEEP_TIMEOUT s, default 330)
 #   ABLATION=1         a reward sweep in one program (`p2p-mjx sweep`, ABL_ENVS robots per variant, default 2048) for
 #                      ABL_MIN minutes (default 8), resuming runs/ablation on a warm machine. Variants: the issue-6
-#                      ablation `--drop ABL_DROP` (default position_log,velocity,stop,action_filter: base + 4), or
+#                      ablation `--drop ABL_DROP` (default position_log,velocity,stop,action_filter: base + 4; on a
+#                      config with EnvConfig.pd_target_lowpass = 0, e.g. fast_coarse_free_swing.gin, add
+#                      EnvConfig.pd_target_lowpass=0.9 to ABL_PARAMS, or the sweep refuses action_filter), or
 #                      ABL_VARY="NAME=v1,v2 .." (each a --vary; ABL_MODE product|zip) instead; ABL_PARAMS="K=V .."
 #                      extra bindings; ABL_INIT=<run.tgz> starts every variant from that packed run (--init_from).
 #                      With ABL_EVAL=<n>, `p2p-mjx eval single --n n` of each variant's export. Hands back one

@@ -421,12 +421,26 @@ def read_sweep(run_dir) -> dict:
 
 def ablation_settings(base: RewardWeights, drop: Sequence[str], include_base: bool = True
                       ) -> list[tuple[str, RewardWeights]]:
-    """(label, weights): the base setting and one setting per term in `drop` with that weight set to 0."""
+    """(label, weights): the base setting and one setting per term in `drop` with that weight set to 0.
+    A term whose base weight is already 0 is an error: its variant would be the base run again."""
     out = [("base", base)] if include_base else []
     for n in drop:
         if n not in _FIELDS:
             raise ConfigError(f"ablation: {n!r} is not a RewardWeights field")
+        if getattr(base, n) == 0.0:
+            raise ConfigError(f"ablation: {n!r} already has weight 0 in the base config, so dropping it "
+                              "would train the base again")
         out.append((f"no_{n}", dataclasses.replace(base, **{n: 0.0})))
+    return out
+
+
+def inert_terms(env_cfg) -> dict[str, str]:
+    """Reward terms that are 0 by construction under `env_cfg` (name -> why): varying their weight
+    changes nothing, so a sweep over them would train identical variants."""
+    out = {}
+    if env_cfg.pd_target_lowpass == 0.0:
+        out["action_filter"] = ("EnvConfig.pd_target_lowpass = 0 makes q_used = q_cmd, so the term "
+                                "10 |q_cmd - q_used|^2 is 0; bind EnvConfig.pd_target_lowpass (REFERENCE.md: 0.9)")
     return out
 
 

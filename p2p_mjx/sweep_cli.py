@@ -56,6 +56,11 @@ def variants(env_cfg, vary_specs, mode: str, seeds_arg: str | None, default_seed
     else:
         vary = [sweep.parse_vary(s) for s in vary_specs]
         settings = sweep.grid(env_cfg.rewards, vary, mode)
+        terms = [n for n, _ in vary]
+    inert = sweep.inert_terms(env_cfg)
+    for t in terms:
+        if t in inert:
+            raise ConfigError(f"{'--drop' if drop is not None else '--vary'} {t}: {inert[t]}")
     if seeds_arg:
         try:
             seeds = [int(s) for s in seeds_arg.split(",") if s.strip()]

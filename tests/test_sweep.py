@@ -34,6 +34,8 @@ def test_parse_vary_and_grid():
         sweep.grid(base, [("stop", [0, 5]), ("velocity", [1])], mode="zip")
     a = sweep.ablation_settings(base, ["position_log", "stop"])
     assert [lab for lab, _ in a] == ["base", "no_position_log", "no_stop"] and a[1][1].position_log == 0.0
+    with pytest.raises(ConfigError, match="'position_coarse' already has weight 0"):  # off by default
+        sweep.ablation_settings(base, ["stop", "position_coarse"])
 
 
 def _max_diff(a, b):
@@ -304,6 +306,15 @@ def test_sweep_cli_drop_variants():
         variants(base, ["stop=1"], "product", None, 0, drop="stop")
     with pytest.raises(ConfigError, match="not a RewardWeights field"):
         variants(base, [], "product", None, 0, drop="stopp")
+    # with the PD target low-pass off q_used = q_cmd: the action-filter term is 0, its variants identical
+    names, _, _ = variants(base, [], "product", None, 0, drop="action_filter")
+    assert names == ["base", "no_action_filter"]  # low-pass 0.9 (REFERENCE.md): a real ablation
+    no_filter = dataclasses.replace(base, pd_target_lowpass=0.0)
+    with pytest.raises(ConfigError, match="--drop action_filter: EnvConfig.pd_target_lowpass = 0"):
+        variants(no_filter, [], "product", None, 0, drop="stop,action_filter")
+    with pytest.raises(ConfigError, match="--vary action_filter: EnvConfig.pd_target_lowpass = 0"):
+        variants(no_filter, ["action_filter=-4,-8"], "product", None, 0)
+    assert variants(no_filter, ["stop=1,2"], "product", None, 0)[0] == ["stop=1", "stop=2"]
 
 
 def test_resume_args_fill_terms_added_since_the_sweep_started(tmp_path):
