@@ -436,7 +436,8 @@ def ablation_settings(base: RewardWeights, drop: Sequence[str], include_base: bo
 
 def inert_terms(env_cfg) -> dict[str, str]:
     """Reward terms that are 0 by construction under `env_cfg` (name -> why): varying their weight
-    changes nothing, so a sweep over them would train identical variants."""
+    changes nothing, so a sweep over them would train identical variants. `p2p-mjx sweep` refuses
+    them (`sweep_cli.variants`); `train_sweep` itself does not check, so Python callers ask here."""
     out = {}
     if env_cfg.pd_target_lowpass == 0.0:
         out["action_filter"] = ("EnvConfig.pd_target_lowpass = 0 makes q_used = q_cmd, so the term "
