@@ -142,20 +142,40 @@ def _git_commit(here=None) -> str | None:
 def _meta(args, env_source: str, device: str) -> dict:
     commit = _git_commit()
     return {"policy": str(args.policy), "command": "p2p-mjx " + shlex.join(getattr(args, "_argv", None) or sys.argv[1:]),
-            "commit": commit, "device": device, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "commit": commit, "device": device, "versions": software_versions(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "env_config_source": env_source}
 
 
 def host_cpu() -> str:
-    """The processor model and core count, for report headers (JAX calls every CPU just "cpu")."""
+    """The processor model, its widest vector unit and its core count, for report headers (JAX calls
+    every CPU just "cpu"). The vector unit matters: XLA compiles for it, and AVX2 and AVX-512 builds of
+    the same rollout can round differently, enough to move a fall or the third decimal of an error."""
     import platform
-    model = ""
+    model, flags = "", set()
     try:
         with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
+            for ln in f:
+                if ln.startswith("model name") and not model:
+                    model = ln.split(":", 1)[1].strip()
+                elif ln.startswith("flags") and not flags:
+                    flags = set(ln.split(":", 1)[1].split())
     except OSError:
         pass
-    return f"{model or platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
+    name = model or platform.processor() or platform.machine()
+    return f"{name}{f' ({isa})' if isa else ''}, {os.cpu_count()} cores"
+
+
+def software_versions() -> str:
+    """The versions that decide a rollout's numbers, for report headers."""
+    from importlib import metadata
+    out = []
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+        try:
+            out.append(f"{dist} {metadata.version(dist)}")
+        except metadata.PackageNotFoundError:
+            out.append(f"{dist} (not installed)")
+    return ", ".join(out)
 
 
 def _jax_device():

@@ -267,6 +267,7 @@ def render_report(index: dict, results: dict, link) -> str:
     """Markdown report; `link(protocol, png_name)` gives the relative path of a figure."""
     lines = ["## Setup", "", f"- policy: `{index.get('policy')}`", f"- command: `{index.get('command')}`",
              f"- commit: `{index.get('commit')}`, device: {index.get('device')}, date: {index.get('date')}",
+             *([f"- versions: {index['versions']}"] if index.get("versions") else []),
              f"- env config: {index.get('env_config_source')}", ""]
     titles = {"single": "Single point-to-point (paper Fig. 4, Section V)",
               "continuous": "Continuous point-to-point (paper Table II, Fig. 5)",
@@ -347,7 +348,8 @@ def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, 
                     raise UserError(f"{f}: figure listed in metrics.json is missing")
                 shutil.copyfile(f, figs / f"{proto}_{png}")
         head += [f"- command: `{index.get('command')}`", f"- commit: `{index.get('commit')}`",
-                 f"- device: {index.get('device')}", f"- date: {index.get('date')}", ""]
+                 f"- device: {index.get('device')}", f"- date: {index.get('date')}",
+                 *([f"- versions: {index['versions']}"] if index.get("versions") else []), ""]
         body.append(render_report(index, results, lambda proto, png: f"{figrel}/{proto}_{png}"))
     else:
         head += ["No evaluation of a default policy yet (`p2p-mjx eval all` of one, then `--from` its folder).", ""]

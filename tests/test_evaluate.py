@@ -381,3 +381,22 @@ def test_report_device_names_the_cpu(monkeypatch, tmp_path):
     monkeypatch.setattr("builtins.open", lambda p, *a, **k: real_open(info if p == "/proc/cpuinfo" else p, *a, **k))
     assert eval_cli.host_cpu() == f"Test CPU 9000, {os.cpu_count()} cores"
     assert eval_cli._jax_device() == f"cpu: Test CPU 9000, {os.cpu_count()} cores"  # the suite runs on CPU JAX
+    # The widest vector unit XLA compiles for is named: AVX-512 above AVX2, from the first flags line.
+    info.write_text("model name\t: Test CPU 9000\nflags\t\t: fpu avx avx2 fma\n"
+                    "model name\t: Other\nflags\t\t: avx512f\n")
+    assert eval_cli.host_cpu() == f"Test CPU 9000 (AVX2), {os.cpu_count()} cores"
+    info.write_text("model name\t: Test CPU 9000\nflags\t\t: avx2 avx512f avx512bw\n")
+    assert eval_cli.host_cpu() == f"Test CPU 9000 (AVX-512), {os.cpu_count()} cores"
+
+
+def test_report_header_names_the_versions():
+    """Report headers carry the versions that decide a rollout's numbers, read from the installed dists."""
+    import jax
+    import mujoco
+
+    from p2p_mjx import eval_cli, eval_report
+    v = eval_cli.software_versions()
+    assert f"jax {jax.__version__}" in v and f"mujoco {mujoco.__version__}" in v and "mujoco-mjx " in v
+    md = eval_report.render_report({"versions": v, "protocol": "single"}, {}, lambda p, f: f)
+    assert f"- versions: {v}" in md
+    assert "- versions" not in eval_report.render_report({"protocol": "single"}, {}, lambda p, f: f)  # older metrics
