@@ -277,9 +277,11 @@ def train_sweep(env_cfg: EnvConfig, ppo_cfg: PPOConfig, weight_list: Sequence, n
         raise ConfigError(f"train_sweep: {len(seeds)} seeds for {K} variants")
     names = _labels(weight_list, names)
     target = int(num_updates if num_updates is not None else ppo_cfg.num_updates)
-    env = env if env is not None else make_env(env_cfg)
     wdicts = [w.as_dict() if isinstance(w, RewardWeights) else {k: float(v) for k, v in dict(w).items()}
               for w in weight_list]
+    if not resume:  # before the env is built: a wasted variant fails fast
+        _refuse_identical(names, wdicts, seeds, inert_terms(env_cfg))
+    env = env if env is not None else make_env(env_cfg)
     keys = set(env.default_weights())
     for n, w in zip(names, wdicts):
         if set(w) != keys:
@@ -437,12 +439,27 @@ def ablation_settings(base: RewardWeights, drop: Sequence[str], include_base: bo
 def inert_terms(env_cfg) -> dict[str, str]:
     """Reward terms that are 0 by construction under `env_cfg` (name -> why): varying their weight
     changes nothing, so a sweep over them would train identical variants. `p2p-mjx sweep` refuses
-    them (`sweep_cli.variants`); `train_sweep` itself does not check, so Python callers ask here."""
+    a --drop/--vary of them (`sweep_cli.variants`); `train_sweep` refuses two variants that differ
+    only in them (`_refuse_identical`)."""
     out = {}
     if env_cfg.pd_target_lowpass == 0.0:
         out["action_filter"] = ("EnvConfig.pd_target_lowpass = 0 makes q_used = q_cmd, so the term "
                                 "10 |q_cmd - q_used|^2 is 0; bind EnvConfig.pd_target_lowpass (REFERENCE.md: 0.9)")
     return out
+
+
+def _refuse_identical(names, wdicts, seeds, inert: dict[str, str]) -> None:
+    """ConfigError if two variants have the same seed and the same weights once the inert terms are
+    set aside: the vmapped rows would be the same run twice (weights are data, so nothing else differs)."""
+    seen = {}
+    for n, w, s in zip(names, wdicts, seeds):
+        key = (s, tuple(sorted((k, v) for k, v in w.items() if k not in inert)))
+        if key in seen:
+            differ = sorted(k for k in w if w[k] != wdicts[names.index(seen[key])].get(k))
+            why = "".join(f"; {k}: {inert[k]}" for k in differ)
+            raise ConfigError(f"train_sweep: variants {seen[key]!r} and {n!r} have the same seed {s} and would "
+                              f"train the same run{' (they differ only in ' + ', '.join(differ) + why + ')' if differ else ''}")
+        seen[key] = n
 
 
 # ------------------------------------------------------------------------------ reading back

@@ -124,6 +124,30 @@ def test_toy_sweep_from_a_trained_run_equals_single_runs_from_it():
                           init_from=tmpdir("toy_src_missing") / "nope")
 
 
+def test_train_sweep_refuses_a_variant_that_repeats_another():
+    """Same seed and same weights, or weights that differ only in a term that is 0 by construction
+    (action_filter under pd_target_lowpass = 0), would train one run twice: refused before the env
+    is built or anything is written."""
+    env = toy_env()
+    w = {"position": 1.0, "effort": -0.01}
+    out = tmpdir("toy_dup")
+    with pytest.raises(ConfigError, match="'a' and 'b' have the same seed 0 and would train the same run$"):
+        sweep.train_sweep(EnvConfig(), TOY_CFG, [w, dict(w)], num_updates=1, seeds=[0, 0], env=env,
+                          progress=False, run_dir=out, names=["a", "b"])
+    assert not out.exists() or not any(out.iterdir())
+    base = EnvConfig().rewards
+    ws = [base, dataclasses.replace(base, action_filter=0.0)]
+    with pytest.raises(ConfigError, match=r"differ only in action_filter; action_filter: EnvConfig.pd_target_lowpass = 0"):
+        sweep.train_sweep(EnvConfig(pd_target_lowpass=0.0), TOY_CFG, ws, num_updates=1, env=env, progress=False)
+    # Under the spec's low-pass the same two settings differ, and so do the same weights under two seeds:
+    # both get past the check (to the toy env's term check, which these RewardWeights fail).
+    with pytest.raises(ConfigError, match="differ from the env's terms"):
+        sweep.train_sweep(EnvConfig(pd_target_lowpass=0.9), TOY_CFG, ws, num_updates=1, env=env, progress=False)
+    with pytest.raises(ConfigError, match="differ from the env's terms"):
+        sweep.train_sweep(EnvConfig(pd_target_lowpass=0.0), TOY_CFG, [base, base], seeds=[0, 1], num_updates=1,
+                          env=env, progress=False)
+
+
 def test_toy_sweep_marks_a_diverged_variant_and_continues():
     env = toy_env()
     ws = [{"position": 1.0, "effort": -0.01}, {"position": float("nan"), "effort": -0.01}]
