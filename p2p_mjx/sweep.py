@@ -455,11 +455,12 @@ def _refuse_identical(names, wdicts, seeds, inert: dict[str, str]) -> None:
     for n, w, s in zip(names, wdicts, seeds):
         key = (s, tuple(sorted((k, v) for k, v in w.items() if k not in inert)))
         if key in seen:
-            differ = sorted(k for k in w if w[k] != wdicts[names.index(seen[key])].get(k))
+            first, w0 = seen[key]
+            differ = sorted(k for k in w if w[k] != w0.get(k))
             why = "".join(f"; {k}: {inert[k]}" for k in differ)
-            raise ConfigError(f"train_sweep: variants {seen[key]!r} and {n!r} have the same seed {s} and would "
+            raise ConfigError(f"train_sweep: variants {first!r} and {n!r} have the same seed {s} and would "
                               f"train the same run{' (they differ only in ' + ', '.join(differ) + why + ')' if differ else ''}")
-        seen[key] = n
+        seen[key] = (n, w)
 
 
 # ------------------------------------------------------------------------------ reading back
