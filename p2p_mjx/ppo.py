@@ -368,7 +368,16 @@ def make_episode_returns(env, cfg: PPOConfig, num_robots: int, max_steps: int):
         (_, ret, _), _ = jax.lax.scan(one_step, init, keys)
         return ret
 
-    return jax.jit(returns)
+    jitted = jax.jit(returns)
+
+    def call(params, normalizer, key, weights):
+        # a training state's arrays carry the mesh's sharding and host copies do not; jit keys its cache on
+        # sharding, so taking both as host arrays compiles the MJX rollout once, not once per kind (~1 min)
+        params, normalizer = jax.tree.map(np.asarray, (params, normalizer))
+        return jitted(params, normalizer, key, weights)
+
+    call.jitted = jitted
+    return call
 
 
 def make_deterministic_policy(env_or_sizes, cfg: PPOConfig):

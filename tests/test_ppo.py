@@ -64,7 +64,8 @@ def test_policy_init_scale_shrinks_only_the_mean_layer():
 
 def test_episode_returns_stop_at_the_first_done():
     """Toy episodes of 3 steps: 6 steps of rollout sum the same rewards as 3 (the next episode's are not
-    counted), 2 steps sum less; the same key repeats exactly (common random numbers), another does not."""
+    counted), 2 steps sum less; the same key repeats exactly (common random numbers), another does not;
+    a training state's mesh-sharded arrays and host copies of them share one compiled program."""
     from toy_env import ToyEnv
     env, mesh = ToyEnv(episode_steps=3), ppo.make_mesh()
     ts = ppo.init_train_state(env, TOY_CFG, mesh)
@@ -75,6 +76,9 @@ def test_episode_returns_stop_at_the_first_done():
     again = ppo.make_episode_returns(env, TOY_CFG, 8, 3)
     np.testing.assert_array_equal(again(ts.params, ts.normalizer, k, w), r[3])
     assert not np.allclose(again(ts.params, ts.normalizer, jax.random.PRNGKey(6), w), r[3])
+    host = jax.tree.map(np.array, (ts.params, ts.normalizer))
+    np.testing.assert_array_equal(again(*host, k, w), r[3])
+    assert again.jitted._cache_size() == 1  # jit's count of compiled programs (would be 2 without the host copy)
 
 
 def test_time_outs_are_bootstrapped_and_falls_are_not():
