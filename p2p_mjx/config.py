@@ -217,6 +217,9 @@ class EnvConfig(_Validated):
             raise ConfigError(f"EnvConfig.cone: expected '', 'pyramidal' or 'elliptic', got {self.cone!r}")
         if not 0.0 <= self.gait_prior_amp <= 0.5:
             raise ConfigError(f"EnvConfig.gait_prior_amp: expected 0..0.5 rad, got {self.gait_prior_amp}")
+        if not 0.0 < self.reset_height_offset <= 0.2:  # P2PEnv.reset computes no contact forces
+            raise ConfigError(f"EnvConfig.reset_height_offset: expected 0 < offset <= 0.2 m (the feet start in "
+                              f"the air), got {self.reset_height_offset}")
 
     @property
     def dt(self) -> float:

@@ -108,8 +108,9 @@ class P2PEnv:
         return self.cfg.dt
 
     def _contacts_by_foot(self):
-        """Which contact slots belong to which foot (MJX's contact list has a static layout)."""
-        d = jax.jit(mjx.forward)(self.mx, mjx.make_data(self.mx, device=jax.local_devices()[0]))
+        """Which contact slots belong to which foot (MJX's contact list has a static layout, so collision
+        detection alone at any pose gives it: a ~2 s compile where mjx.forward's is ~20 s)."""
+        d = jax.jit(mjx.collision)(self.mx, mjx.make_data(self.mx, device=jax.local_devices()[0]))
         geoms = np.asarray(d._impl.contact.geom)
         feet = self.spec.foot_geom_ids
         ids = [np.nonzero((geoms == f).any(axis=1))[0] for f in feet]
@@ -125,7 +126,12 @@ class P2PEnv:
                                       s.floor_geom_id, s.num_joints)
         qpos = jnp.asarray(s.default_qpos_full(), jnp.float32).at[2].add(cfg.reset_height_offset)
         data = mjx.make_data(self.mx).replace(qpos=qpos)
-        data = mjx.forward(randomization.apply(self.mx, params), data)
+        # Kinematics only, what _measure reads (as after every step below), not mjx.forward: the feet start
+        # in the air (EnvConfig.reset_height_offset > 0), so there is no contact force to read, and the first
+        # mjx.step recomputes everything else from qpos/qvel (warm start 0 either way). Same observations and
+        # trajectory (tests/test_env.py pins it); it spares the forward pass in every auto-reset of training
+        # and ~60 % of the reset's compile time.
+        data = mjx.com_pos(self.mx, mjx.kinematics(self.mx, data))
         nj = s.num_joints
         z = jnp.zeros(nj)
         ctrl = ControlState(q_used=self.q_default, delay_buf=jnp.tile(self.q_default, (cfg.randomization.pd_delay_max + 1, 1)),

@@ -106,3 +106,9 @@ def test_bad_range_and_missing_file(tmp_path):
         load_gin([_write(tmp_path, "RandomizationConfig.kp_scale = (1.5, 0.5)\n")])
     with pytest.raises(ConfigError, match="nope.gin"):
         load_gin([tmp_path / "nope.gin"])
+    # P2PEnv.reset is kinematic (no contact forces): the feet must start in the air
+    for bad in ("0.0", "-0.01"):
+        with pytest.raises(ConfigError, match="EnvConfig.reset_height_offset") as ei:
+            load_gin([_write(tmp_path, f"EnvConfig.reset_height_offset = {bad}\n")])
+        assert str(tmp_path / "bad.gin") in str(ei.value)
+    assert EnvConfig(reset_height_offset=0.01).reset_height_offset == 0.01

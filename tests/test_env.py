@@ -82,6 +82,46 @@ def test_reset_state_has_no_weak_types_and_scripts_keep_the_signature(env_det):
     assert _sig(jax.tree.map(lambda x: jax.numpy.stack([x] * N_ROBOTS), one)) == _sig(st)
 
 
+def test_kinematic_reset_measures_and_steps_as_a_forward_reset(env_default):
+    """P2PEnv.reset computes kinematics only, not mjx.forward: with every robot's randomized model, a
+    full forward of the reset data measures the same (poses, foot Jacobians, contact forces: zero, the
+    soles start in the air) and three steps from it give the same states, observations and rewards."""
+    from mujoco import mjx
+    from p2p_mjx import randomization
+    ce = env_default
+    env = ce.env
+    s = ce.reset(ce.keys(11))
+
+    @jax.jit
+    @jax.vmap
+    def forward_too(st):
+        d = mjx.forward(randomization.apply(env.mx, st.params), st.data)
+        # same leaf dtypes, no weak types: the compiled step takes it as it takes the reset state
+        d = jax.tree.map(lambda ref, x: jax.lax.convert_element_type(x, ref.dtype), st.data, d)
+        m = lambda dd: env._measure(dd, st.gait.force_hist, st.yaw)
+        g = jnp.asarray(env.spec.foot_geom_ids)  # each foot box's lowest corner: centre - sum |R_zj| size_j
+        lowest = jnp.min(d.geom_xpos[g, 2] - jnp.sum(jnp.abs(d.geom_xmat[g, 2, :]) * env.mx.geom_size[g], axis=-1))
+        return st.replace(data=d), m(st.data), m(d), lowest
+
+    full, meas_light, meas_full, lowest = forward_too(s)
+    assert float(lowest.min()) > 0.02  # the soles start in the air (reset_height_offset 0.04 m)
+    for k in meas_light:
+        np.testing.assert_allclose(np.asarray(meas_light[k]), np.asarray(meas_full[k]), atol=1e-5, err_msg=k)
+    assert np.abs(np.asarray(meas_full["foot_force"])).max() == 0.0
+    key = jax.random.PRNGKey(12)
+    for i in range(3):
+        key, k = jax.random.split(key)
+        a = 0.5 * jax.random.normal(k, (N_ROBOTS, 12))
+        s = ce.step(s, a, ce.weights)
+        n = n if i else ce.step._cache_size()
+        full = ce.step(full, a, ce.weights)
+        for name, x, y in (("qpos", s.data.qpos, full.data.qpos), ("qvel", s.data.qvel, full.data.qvel),
+                           ("reward", s.reward, full.reward), ("state", s.obs["state"], full.obs["state"]),
+                           ("privileged", s.obs["privileged_state"], full.obs["privileged_state"])):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-4, rtol=1e-5, err_msg=name)
+    assert ce.step._cache_size() == n  # the forward-reset state did not recompile the step
+
+
 def test_no_recompilation_and_weights_are_traced(env_default, rollout):
     ce = env_default
     st = rollout["final"]
