@@ -1,8 +1,9 @@
-"""Shared test setup: CPU JAX with a persistent compilation cache, and session-wide compiled envs.
+"""Shared test setup: CPU JAX with a persistent compilation cache, session-wide compiled envs, and
+the grouping of test files onto pytest-xdist workers.
 
 MJX compiles take ~30 s each on CPU, so the env variants and their jitted reset/step are built once
 per test session here and shared by every file (`env_default`, `env_det`); under pytest-xdist
-(`.ci/run`: two workers, whole files per worker) once per worker, the persistent cache shared.
+(`.ci/run`: two workers, `--dist loadgroup`) once per worker, the persistent cache shared.
 """
 from __future__ import annotations
 
@@ -54,3 +55,16 @@ def env_det():
     """Randomization and noise off (deterministic) and a 0.05 s episode (5 policy steps)."""
     return Compiled(EnvConfig(episode_length_s=0.05, noise=NoiseConfig(enabled=False),
                               randomization=RandomizationConfig(enabled=False)))
+
+
+# `--dist loadgroup` keeps each group of tests on one worker. Every file is a group of its own (whole
+# files per worker, so module fixtures are built once), except the files that train smoke.gin on the real
+# env (train_fixtures.smoke_env): they share its ~2-minute compiled training step through the per-env
+# jit cache, which only helps within one process. On two workers they compiled it twice, concurrently.
+SHARED_PROGRAM_GROUPS = {"smoke_training": ("test_checkpoint.py", "test_export.py", "test_ppo.py", "test_sweep.py")}
+
+
+def pytest_collection_modifyitems(config, items):
+    by_file = {f: g for g, files in SHARED_PROGRAM_GROUPS.items() for f in files}
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(by_file.get(item.path.name, item.path.name)))
