@@ -10,16 +10,20 @@ from __future__ import annotations
 import os
 import pathlib
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+_CACHE = pathlib.Path(__file__).resolve().parent.parent / ".jax_cache"  # git-ignored (/.jax_cache/)
+# Set in the environment, so that the subprocesses of tests (multi-process and multi-device runs, an
+# interrupted save, notebook kernels) inherit the CPU platform and the persistent cache too.
+for _k, _v in {"JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(_CACHE),
+               "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}.items():
+    os.environ.setdefault(_k, _v)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
-_CACHE = pathlib.Path(__file__).resolve().parent.parent / ".jax_cache"  # git-ignored (/.jax_cache/)
-jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
 from p2p_mjx.config import EnvConfig, NoiseConfig, RandomizationConfig  # noqa: E402
 from p2p_mjx.env import P2PEnv  # noqa: E402
