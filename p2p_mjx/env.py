@@ -130,7 +130,7 @@ class P2PEnv:
         # in the air (EnvConfig.reset_height_offset > 0), so there is no contact force to read, and the first
         # mjx.step recomputes everything else from qpos/qvel (warm start 0 either way). Same observations and
         # trajectory (tests/test_env.py pins it); it spares the forward pass in every auto-reset of training
-        # and ~60 % of the reset's compile time.
+        # and a third of `p2p-mjx bench env`'s compile time on the CPU (docs/BENCHMARKS.md).
         data = mjx.com_pos(self.mx, mjx.kinematics(self.mx, data))
         nj = s.num_joints
         z = jnp.zeros(nj)
