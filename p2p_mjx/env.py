@@ -109,7 +109,7 @@ class P2PEnv:
 
     def _contacts_by_foot(self):
         """Which contact slots belong to which foot (MJX's contact list has a static layout, so collision
-        detection alone at any pose gives it: a ~2 s compile where mjx.forward's is ~20 s)."""
+        detection alone at any pose gives it, at a small fraction of mjx.forward's compile time)."""
         d = jax.jit(mjx.collision)(self.mx, mjx.make_data(self.mx, device=jax.local_devices()[0]))
         geoms = np.asarray(d._impl.contact.geom)
         feet = self.spec.foot_geom_ids

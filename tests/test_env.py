@@ -113,7 +113,8 @@ def test_kinematic_reset_measures_and_steps_as_a_forward_reset(env_default):
         key, k = jax.random.split(key)
         a = 0.5 * jax.random.normal(k, (N_ROBOTS, 12))
         s = ce.step(s, a, ce.weights)
-        n = n if i else ce.step._cache_size()
+        if i == 0:
+            n = ce.step._cache_size()  # compiled by now, here or by an earlier test
         full = ce.step(full, a, ce.weights)
         for name, x, y in (("qpos", s.data.qpos, full.data.qpos), ("qvel", s.data.qvel, full.data.qvel),
                            ("reward", s.reward, full.reward), ("state", s.obs["state"], full.obs["state"]),
