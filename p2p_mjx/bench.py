@@ -4,6 +4,7 @@ random actions; K variants in one program vs K runs; the contact model's sink pe
 from __future__ import annotations
 
 import json
+import math
 import time
 
 
@@ -124,11 +125,18 @@ def reward_signal(stds, num_envs: int = 64, steps: int = 60, env_cfg=None) -> li
     return out
 
 
+def _rate(x: float) -> int | None:
+    """Rounded steps/s; None where none was measured (a run of one update has only the compiling one)."""
+    return None if not math.isfinite(x) else round(x)
+
+
 def bench_sweep(env_cfg, ppo_cfg, names, weight_list, seeds, num_updates: int, run_dir, env=None) -> dict:
     """Wall-clock of K reward-weight variants trained in one vmapped program (`sweep.train_sweep`)
     vs the same K runs trained one after another with `train` in the same process. The sequential
     runs share one compilation (weights are data), so the comparison is not inflated by K compiles;
-    both totals include their compiles, and the first update's time (compile + 1 update) is given too."""
+    both totals include their compiles, and the first update's time (compile + 1 update) is given too.
+    The steady rates (env steps/s from the first update to the last, the final checkpoint excluded) say
+    what a long sweep gains; at a few updates the totals are mostly compile and checkpoint writing."""
     import dataclasses
     import pathlib
 
@@ -144,16 +152,19 @@ def bench_sweep(env_cfg, ppo_cfg, names, weight_list, seeds, num_updates: int, r
     res = sweep.train_sweep(env_cfg, ppo_cfg, ws, num_updates, seeds=seeds, run_dir=run_dir / "one_program",
                             names=names, env=env, progress=False)
     one = time.perf_counter() - t0
-    first_seq, t0 = [], time.perf_counter()
+    first_seq, rate_seq, t0 = [], [], time.perf_counter()
     for n, w, sd in zip(names, ws, seeds):
         r = train(run_dir / "sequential" / n, env_cfg, dataclasses.replace(ppo_cfg, seed=sd), num_updates=num_updates,
                   env=env, weights=sweep.as_weights(w), progress=False, tensorboard=False)
         first_seq.append(r.history[0]["wall_s"])
+        rate_seq.append(r.history[-1]["env_steps_per_s"])
     seq = time.perf_counter() - t0
     return {"K": len(names), "variants": names, "num_envs_per_variant": ppo_cfg.num_envs, "num_updates": num_updates,
             "one_program_s": round(one, 2), "sequential_s": round(seq, 2), "speedup": round(seq / one, 2),
             "one_program_first_update_s": round(res.variants[0].history[0]["wall_s"], 1),
             "sequential_first_update_s": [round(x, 1) for x in first_seq],
+            "one_program_steady_steps_per_s": _rate(res.variants[0].history[-1]["env_steps_per_s"]),
+            "sequential_steady_steps_per_s": [_rate(x) for x in rate_seq],
             "device": str(jax.devices()[0].device_kind)}
 
 

@@ -2,7 +2,8 @@
 
 Writes DIR/report.md (what each variant changed, its training-time tracking metrics averaged over the
 last `--last` logged updates, and its single point-to-point evaluation where `<variant>/eval_single/
-metrics.json` exists: `p2p-mjx eval single` of the variant's export, or `sweep.evaluate_sweep`),
+metrics.json` exists: `p2p-mjx eval single` of the variant's export, or `sweep.evaluate_sweep`; with
+it, each variant's per-robot errors paired against the base variant's on the same commands),
 DIR/curves.png (learning curves, one line per variant) and, with evaluations, DIR/errors.png. Nothing
 is simulated here. Reward totals are not compared: every variant scores with its own weights.
 """
@@ -29,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--last", type=int, default=5, help="training metrics: mean over this many last logged updates")
     p.add_argument("--smooth", type=int, default=5, help="curves: trailing mean over this many logged updates (1 = raw)")
     p.add_argument("--title", default="Reward ablation", help="report.md's heading")
+    p.add_argument("--note", default=None, help="a paragraph under the heading (e.g. the sweep's command, card and date)")
     p.add_argument("--evaluate", type=int, default=0, metavar="N",
                    help="first run `eval single` (N robots per duration group, seed 0, one process) of every "
                         "variant without <variant>/eval_single/metrics.json: its checkpoint's export, or the "
@@ -45,7 +47,7 @@ def run(args) -> int:
         sweep.read_sweep(args.sweep_dir)  # a clear error before any compile
         done = sweep.evaluate_sweep(args.sweep_dir, n_per_group=args.evaluate, skip_evaluated=True)
         print(f"evaluated {', '.join(done) or 'nothing (every variant had eval_single/metrics.json)'}")
-    md = write_report(args.sweep_dir, args.out, last=args.last, title=args.title, smooth=args.smooth)
+    md = write_report(args.sweep_dir, args.out, last=args.last, title=args.title, smooth=args.smooth, note=args.note)
     print(f"wrote {md}")
     return 0
 
@@ -92,7 +94,39 @@ def read_evals(sweep: dict) -> dict:
     return out
 
 
-def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablation", smooth: int = 5) -> pathlib.Path:
+def paired_vs_base(evals: dict, base: str) -> dict:
+    """name -> {duration: (n, pos diff mean, its standard error, heading diff mean, its standard error)}:
+    each variant's per-robot errors minus base's, over the robots that stood in both. Only groups whose
+    commanded displacements equal base's (same seed and n) are paired; pairing removes the spread
+    between commands, which dominates the groups' own std."""
+    out = {}
+    bg = evals.get(base, {}).get("groups", {})
+    for name, e in evals.items():
+        if name == base:
+            continue
+        rows = {}
+        for t, g in e.get("groups", {}).items():
+            b = bg.get(t)
+            if b is None or any(k not in g or k not in b for k in ("displacement", "pos_err", "heading_err", "fell")):
+                continue
+            if np.shape(g["displacement"]) != np.shape(b["displacement"]) or not np.allclose(
+                    np.asarray(g["displacement"], float), np.asarray(b["displacement"], float)):
+                continue
+            stood = ~np.asarray(g["fell"], bool) & ~np.asarray(b["fell"], bool)
+            n = int(stood.sum())
+            if n < 2:
+                continue
+            dp = (np.asarray(g["pos_err"], float) - np.asarray(b["pos_err"], float))[stood]
+            dh = (np.asarray(g["heading_err"], float) - np.asarray(b["heading_err"], float))[stood]
+            rows[t] = (n, float(dp.mean()), float(dp.std(ddof=1) / np.sqrt(n)),
+                       float(dh.mean()), float(dh.std(ddof=1) / np.sqrt(n)))
+        if rows:
+            out[name] = rows
+    return out
+
+
+def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablation", smooth: int = 5,
+                 note: str | None = None) -> pathlib.Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -107,7 +141,8 @@ def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablatio
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
-    lines = [f"# {title}", "", f"Sweep `{sweep_dir}`: {len(d['variants'])} variants trained in one program, "
+    lines = [f"# {title}", "", *([note.strip(), ""] if note and note.strip() else []),
+             f"Sweep `{sweep_dir}`: {len(d['variants'])} variants trained in one program, "
              f"update {d['update']} of {d['num_updates']}.", "",
              f"Training-time tracking (mean of the last {last} logged updates; the same measures under every "
              "variant's weights):", "",
@@ -134,6 +169,16 @@ def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablatio
         lines += [f"Single point-to-point evaluation of each variant's export ({'/'.join(map(str, sorted(n)))} "
                   "robots per duration group; one seed, so the same displacements for every variant):", "",
                   analysis.results_table(evals), "", "![final errors](errors.png)", ""]
+        base = next((v["name"] for v in d["variants"] if not v.get("changed") and v["name"] in evals), None)
+        diffs = paired_vs_base(evals, base) if base is not None else {}
+        if diffs:
+            lines += [f"Paired against {base} (each robot's error minus {base}'s on the same command, robots "
+                      "that stood in both; mean and standard error, negative = better than base):", "",
+                      "| variant | T_c (s) | n | pos err diff (m) | heading err diff (rad) |", "|---|---|---|---|---|"]
+            for name, rows in diffs.items():
+                for t, (cnt, dp, sp, dh, sh) in sorted(rows.items(), key=lambda kv: float(kv[0])):
+                    lines.append(f"| {name} | {t} | {cnt} | {dp:+.4f} ({sp:.4f}) | {dh:+.4f} ({sh:.4f}) |")
+            lines.append("")
         analysis.final_errors(evals)
         plt.gcf().tight_layout()
         plt.gcf().savefig(out / "errors.png", dpi=110)

@@ -53,10 +53,17 @@ def test_bench_sweep_times_one_program_and_sequential_runs(tmp_path):
     assert r["K"] == 2 and r["variants"] == ["a", "b"] and r["num_updates"] == 2
     assert r["one_program_s"] > 0 and r["sequential_s"] > 0 and len(r["sequential_first_update_s"]) == 2
     assert r["speedup"] == pytest.approx(r["sequential_s"] / r["one_program_s"], rel=0.05)
+    # steady rates: update 2 over update 1, all K variants in one program, one variant per sequential run
+    assert r["one_program_steady_steps_per_s"] > 0 and len(r["sequential_steady_steps_per_s"]) == 2
+    assert all(x > 0 for x in r["sequential_steady_steps_per_s"])
     for part in ("one_program", "sequential"):
         for name in ("a", "b"):
             rows = (tmp_path / part / name / "metrics.csv").read_text().splitlines()
             assert rows[-1].split(",")[0] == "2", (part, name)  # trained to update 2
+
+
+def test_bench_sweep_rate_is_none_where_nothing_was_measured():
+    assert bench._rate(float("nan")) is None and bench._rate(1234.6) == 1235
 
 
 def test_bench_sweep_needs_a_vary():

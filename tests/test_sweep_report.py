@@ -80,11 +80,13 @@ def test_report_without_evaluations_and_bad_input(fake_sweep, tmp_path, capsys):
 
 def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
     rep = tmp_path / "report"
-    sweep_report.write_report(fake_sweep, rep, last=2, title="Log-term screen")
+    sweep_report.write_report(fake_sweep, rep, last=2, title="Log-term screen", note="Trained by `cmd` on card X.")
+    assert (rep / "report.md").read_text().startswith("# Log-term screen\n\nTrained by `cmd` on card X.\n\nSweep ")
     md = tmp_path / "docs" / "RESULTS.md"
     assert main(["eval", "results", "--ablation", str(rep), "--results-md", str(md)]) == 0
     text = md.read_text()
     assert "## Log-term screen" in text and "No evaluation of a default policy yet" in text
+    assert "Trained by `cmd` on card X." in text
     assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.6 | 0 |" in text
     links = [l.split("](")[1].rstrip(")") for l in text.splitlines() if l.startswith("![")]
     assert links == ["figures/ablation_curves.png", "figures/ablation_errors.png"]
@@ -94,6 +96,36 @@ def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
     assert "errors.png: figure linked from" in capsys.readouterr().err
     assert main(["eval", "results", "--ablation", str(tmp_path), "--results-md", str(md)]) == 2
     assert "not the output folder of `p2p-mjx sweep-report`" in capsys.readouterr().err
+
+
+def test_paired_vs_base_differences_robots_on_the_same_commands(fake_sweep, tmp_path):
+    disp = [[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0], [0.4, 0.0, 0.0]]
+
+    def per_robot(name, t, pos, head, fell, d=disp):
+        p = fake_sweep / name / "eval_single" / "metrics.json"
+        m = json.loads(p.read_text())
+        m["groups"][t].update(displacement=d, pos_err=pos, heading_err=head, fell=fell)
+        p.write_text(json.dumps(m))
+
+    per_robot("position_log=4", "0.9", [0.2, 0.3, 0.4, 9.0], [0.1, 0.1, 0.1, 0.1], [False, False, False, True])
+    per_robot("position_log=16", "0.9", [0.1, 0.1, 0.2, 0.1], [0.1, 0.2, 0.3, 0.1], [False, False, False, False])
+    # 3.6: other commands than base's, so not paired
+    per_robot("position_log=4", "3.6", [0.3] * 4, [0.1] * 4, [False] * 4)
+    per_robot("position_log=16", "3.6", [0.2] * 4, [0.1] * 4, [False] * 4, d=[[0.5, 0.0, 0.0]] * 4)
+    diffs = sweep_report.paired_vs_base(_evals(fake_sweep), "position_log=4")
+    n, dp, sp, dh, sh = diffs["position_log=16"]["0.9"]
+    # robot 4 fell under base: left out; pos diffs -0.1, -0.2, -0.2 (mean -1/6, sample std 0.0577), heading 0, .1, .2
+    assert n == 3 and dp == pytest.approx(-0.5 / 3) and sp == pytest.approx(0.057735 / 3 ** 0.5, rel=1e-4)
+    assert dh == pytest.approx(0.1) and sh == pytest.approx(0.1 / 3 ** 0.5)
+    assert set(diffs["position_log=16"]) == {"0.9"}
+    out = tmp_path / "paired"
+    sweep_report.write_report(fake_sweep, out)
+    assert "| position_log=16 | 0.9 | 3 | -0.1667 (0.0333) | +0.1000 (0.0577) |" in (out / "report.md").read_text()
+
+
+def _evals(root):
+    from p2p_mjx import sweep
+    return sweep_report.read_evals(sweep.read_sweep(root))
 
 
 def test_smoothed_is_a_trailing_mean_that_skips_nans():
