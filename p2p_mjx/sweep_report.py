@@ -99,6 +99,7 @@ def paired_vs_base(evals: dict, base: str) -> dict:
     each variant's per-robot errors minus base's, over the robots that stood in both. Only groups whose
     commanded displacements equal base's (same seed and n) are paired; pairing removes the spread
     between commands, which dominates the groups' own std."""
+    keys = ("displacement", "pos_err", "heading_err", "fell")
     out = {}
     bg = evals.get(base, {}).get("groups", {})
     for name, e in evals.items():
@@ -107,17 +108,16 @@ def paired_vs_base(evals: dict, base: str) -> dict:
         rows = {}
         for t, g in e.get("groups", {}).items():
             b = bg.get(t)
-            if b is None or any(k not in g or k not in b for k in ("displacement", "pos_err", "heading_err", "fell")):
+            if b is None or any(k not in g or k not in b for k in keys):
                 continue
-            if np.shape(g["displacement"]) != np.shape(b["displacement"]) or not np.allclose(
-                    np.asarray(g["displacement"], float), np.asarray(b["displacement"], float)):
+            g, b = ({k: np.asarray(x[k], float) for k in keys} for x in (g, b))
+            if g["displacement"].shape != b["displacement"].shape or not np.allclose(g["displacement"], b["displacement"]):
                 continue
-            stood = ~np.asarray(g["fell"], bool) & ~np.asarray(b["fell"], bool)
+            stood = (g["fell"] == 0) & (b["fell"] == 0)
             n = int(stood.sum())
             if n < 2:
                 continue
-            dp = (np.asarray(g["pos_err"], float) - np.asarray(b["pos_err"], float))[stood]
-            dh = (np.asarray(g["heading_err"], float) - np.asarray(b["heading_err"], float))[stood]
+            dp, dh = ((g[k] - b[k])[stood] for k in ("pos_err", "heading_err"))
             rows[t] = (n, float(dp.mean()), float(dp.std(ddof=1) / np.sqrt(n)),
                        float(dh.mean()), float(dh.std(ddof=1) / np.sqrt(n)))
         if rows:

@@ -98,6 +98,11 @@ def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
     assert "not the output folder of `p2p-mjx sweep-report`" in capsys.readouterr().err
 
 
+def _evals(root):
+    from p2p_mjx import sweep
+    return sweep_report.read_evals(sweep.read_sweep(root))
+
+
 def test_paired_vs_base_differences_robots_on_the_same_commands(fake_sweep, tmp_path):
     disp = [[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0], [0.4, 0.0, 0.0]]
 
@@ -121,11 +126,6 @@ def test_paired_vs_base_differences_robots_on_the_same_commands(fake_sweep, tmp_
     out = tmp_path / "paired"
     sweep_report.write_report(fake_sweep, out)
     assert "| position_log=16 | 0.9 | 3 | -0.1667 (0.0333) | +0.1000 (0.0577) |" in (out / "report.md").read_text()
-
-
-def _evals(root):
-    from p2p_mjx import sweep
-    return sweep_report.read_evals(sweep.read_sweep(root))
 
 
 def test_smoothed_is_a_trailing_mean_that_skips_nans():
