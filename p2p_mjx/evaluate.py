@@ -145,8 +145,9 @@ class Rollout:
         self.init = jax.jit(jax.vmap(init_one, in_axes=(0, 0, 0, 0, 0, 0, None)))
         self.chunk = jax.jit(jax.vmap(chunk_one, in_axes=(0, 0, 0, None, None)))
 
-    def run(self, pparams, keys, xis, Ts, mu, payload, gain, push, push_step, n_steps: int, stand_s: float) -> dict:
-        """One batch (exactly `batch` robots): numpy logs (batch, n_steps, ...)."""
+    def run(self, pparams, keys, xis, Ts, mu, payload, gain, push, push_step, n_steps: int, stand_s: float,
+            on_chunk=None) -> dict:
+        """One batch (exactly `batch` robots): numpy logs (batch, n_steps, ...); on_chunk() after each chunk."""
         s = self.init(keys, jnp.asarray(xis, jnp.float32), jnp.asarray(Ts, jnp.float32),
                       jnp.asarray(mu, jnp.float32), jnp.asarray(payload, jnp.float32), jnp.asarray(gain, jnp.float32),
                       jnp.float32(stand_s))
@@ -155,6 +156,8 @@ class Rollout:
         for c in range(math.ceil(n_steps / CHUNK)):
             s, log = self.chunk(s, push, push_step, jnp.int32(c * CHUNK), pparams)
             logs.append(jax.device_get(log))
+            if on_chunk is not None:
+                on_chunk()
         return {k: np.concatenate([l[k] for l in logs], axis=1)[:, :n_steps] for k in logs[0]}
 
 
@@ -178,10 +181,12 @@ def get_rollout(env_cfg: EnvConfig, batch: int, pol: NumpyPolicy, script_len: in
 
 def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, stand_s: float = 0.9,
              tail_s: float = 1.0, batch: int = 4096, mu=None, payload=None, gain=None, push=None,
-             push_step=None) -> dict:
+             push_step=None, progress: bool | None = None) -> dict:
     """All robots (n = len(xis)) in batches of min(batch, n): logs (n, n_steps, ...) plus the schedule.
     n_steps covers every robot's moves, the stand after its last move and `tail_s` more. Scripts of
-    K = xis.shape[1] entries (SCRIPT_LEN for the protocols; another K compiles another rollout)."""
+    K = xis.shape[1] entries (SCRIPT_LEN for the protocols; another K compiles another rollout).
+    progress: a bar on stderr over the batches' chunks (None: only when stderr is a terminal; the single
+    protocol at 1000 robots per group took 18 minutes on a 2-core CPU, docs/BENCHMARKS.md)."""
     xis, Ts = np.asarray(xis, np.float32), np.asarray(Ts, np.float32)
     n = len(xis)
     K = xis.shape[1] if xis.ndim == 3 else -1
@@ -202,11 +207,15 @@ def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, st
     n_steps = int(sched[np.arange(n), np.minimum(last + 2, K)].max() + (steps_of(tail_s, r.dt) if tail_s > 0 else 0))
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(seed), n))
     pp = policy_params(pol)
+    from tqdm.auto import tqdm
+    bar = tqdm(total=math.ceil(n / B) * math.ceil(n_steps / CHUNK), unit="chunk", dynamic_ncols=True,
+               desc=f"rollout: {n} robots x {n_steps} steps", disable=None if progress is None else not progress)
     out = []
     for b0 in range(0, n, B):
         idx = np.arange(b0, b0 + B) % n if b0 + B > n else np.arange(b0, b0 + B)  # pad the last batch
         out.append(r.run(pp, keys[idx], xis[idx], Ts[idx], mu[idx], payload[idx], gain[idx], push[idx],
-                         push_step[idx], n_steps, stand_s))
+                         push_step[idx], n_steps, stand_s, on_chunk=bar.update))
+    bar.close()
     logs = {k: np.concatenate([o[k] for o in out])[:n] for k in out[0]}
     logs["pose"] = np.concatenate([logs["xy"], logs["yaw"][..., None]], axis=-1)
     return {"logs": logs, "schedule": sched, "xis": xis, "Ts": Ts, "dt": r.dt, "n_steps": n_steps}

@@ -341,6 +341,25 @@ def test_rollout_is_shared_by_configs_that_differ_only_in_episode_length(policy)
     assert evaluate.get_rollout(EnvConfig(gait_prior_amp=0.25), 4, pol) is not r
 
 
+def test_simulate_progress_counts_every_chunk_of_every_batch(policy, all_out, capsys):
+    """8 robots in batches of 4 (the compiled rollout of the fixture): the bar ends at 2 x chunks."""
+    from p2p_mjx import evaluate
+    from p2p_mjx.policy_np import NumpyPolicy
+    pol = NumpyPolicy.load(policy)
+    xis = np.zeros((8, evaluate.SCRIPT_LEN, 3), np.float32)
+    xis[:, 0, 0] = 0.2
+    Ts = np.full((8, evaluate.SCRIPT_LEN), MOVE, np.float32)
+    capsys.readouterr()
+    kw = dict(stand_s=STAND, tail_s=0.0, batch=4)
+    quiet = evaluate.simulate(pol, CFG, xis, Ts, progress=False, **kw)
+    assert capsys.readouterr().err == ""
+    sim = evaluate.simulate(pol, CFG, xis, Ts, progress=True, **kw)
+    total = 2 * -(-sim["n_steps"] // evaluate.CHUNK)
+    err = capsys.readouterr().err
+    assert f"rollout: 8 robots x {sim['n_steps']} steps" in err and f" {total}/{total} " in err, err
+    np.testing.assert_array_equal(sim["logs"]["pose"], quiet["logs"]["pose"])
+
+
 def test_single_p2p_keeps_its_earlier_api(policy, all_out, tmp_path):
     """sweep.py / analysis.py call single_p2p(jax_policy(pol), ...) -> dict with NaN floats and lists."""
     from p2p_mjx import evaluate
