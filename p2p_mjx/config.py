@@ -213,6 +213,10 @@ class EnvConfig(_Validated):
     rewards: RewardWeights = dataclasses.field(default_factory=lambda: RewardWeights())
 
     def validate(self):
+        if not 0.0 < self.physics_dt <= 0.01:
+            raise ConfigError(f"EnvConfig.physics_dt: expected 0 < dt <= 0.01 s, got {self.physics_dt}")
+        if self.substeps < 1:
+            raise ConfigError(f"EnvConfig.substeps: expected an integer >= 1, got {self.substeps}")
         if self.cone not in ("", "pyramidal", "elliptic"):
             raise ConfigError(f"EnvConfig.cone: expected '', 'pyramidal' or 'elliptic', got {self.cone!r}")
         if not 0.0 <= self.gait_prior_amp <= 0.5:

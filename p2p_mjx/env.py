@@ -78,6 +78,7 @@ class P2PEnv:
         self.cfg = cfg
         self.spec = robot_spec()
         self.mj_model = load_model()
+        self.mj_model.opt.timestep = cfg.physics_dt  # the config, not the XML, sets the physics step
         if cfg.solver_iterations:
             self.mj_model.opt.iterations = cfg.solver_iterations
         if cfg.ls_iterations:

@@ -112,3 +112,17 @@ def test_bad_range_and_missing_file(tmp_path):
             load_gin([_write(tmp_path, f"EnvConfig.reset_height_offset = {bad}\n")])
         assert str(tmp_path / "bad.gin") in str(ei.value)
     assert EnvConfig(reset_height_offset=0.01).reset_height_offset == 0.01
+
+
+def test_physics_dt_is_checked_and_sets_the_model_timestep(tmp_path):
+    for bad in ("0.0", "0.02"):
+        with pytest.raises(ConfigError, match="EnvConfig.physics_dt") as ei:
+            load_gin([_write(tmp_path, f"EnvConfig.physics_dt = {bad}\n")])
+        assert str(tmp_path / "bad.gin") in str(ei.value)
+    with pytest.raises(ConfigError, match="EnvConfig.substeps"):
+        EnvConfig(substeps=0)
+    from p2p_mjx.env import P2PEnv  # the XML says 0.002 s; the config must win, on CPU and in MJX
+    env = P2PEnv(EnvConfig(physics_dt=0.001, substeps=10))
+    assert env.mj_model.opt.timestep == 0.001
+    assert float(env.mx.opt.timestep) == pytest.approx(0.001)
+    assert env.cfg.dt == pytest.approx(0.01)
