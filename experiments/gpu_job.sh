@@ -86,7 +86,13 @@ if [ "${ABLATION:-0}" = 1 ]; then
   files=sweep.json
   for d in $AB/*/; do
     v=$(basename $d); [ -f $d/config.json ] || continue
-    [ -f $d/policy.npz ] || python3 -m p2p_mjx.cli export $d --out $d/policy.npz 2>&1 | quiet
+    # export unless policy.npz is newer than the last checkpoint (ABL_EVAL's evaluation exported it just now):
+    # on a warm machine runs/ablation still holds the previous call's export, which a resume made stale
+    last=$(ls $d/checkpoints 2>/dev/null | sort -n | tail -1)
+    if [ -n "$last" ] && { [ ! -f $d/policy.npz ] || [ $d/checkpoints/$last -nt $d/policy.npz ]; }; then
+      rm -rf $d/eval_single  # an evaluation of the stale export
+      python3 -m p2p_mjx.cli export $d --out $d/policy.npz 2>&1 | quiet
+    fi
     for f in config.json metrics.csv policy.npz eval_single/table.md eval_single/metrics.json; do [ -f $d/$f ] && files="$files $v/$f"; done
     [ -f $d/eval_single/table.md ] && { echo "$v:"; cat $d/eval_single/table.md; }
   done

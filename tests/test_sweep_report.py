@@ -1,12 +1,14 @@
 """sweep-report: a hand-written sweep folder (no training) gives the hand-computed table and figures."""
 import csv
 import json
+import pathlib
 
 import pytest
 
 from p2p_mjx import sweep_report
 from p2p_mjx.cli import main
 
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 COLS = ["update", "env_steps", "move_end/position", "move_end/heading", "move_end/progress", "fell"]
 
 
@@ -149,3 +151,30 @@ def test_evaluate_option_runs_the_missing_evaluations_first(fake_sweep, tmp_path
     assert "--evaluate: expected N >= 0" in capsys.readouterr().err and len(calls) == 1  # nothing evaluated
     assert main(["sweep-report", str(tmp_path / "nope"), "--out", str(out), "--evaluate", "7"]) == 2
     assert "not a sweep directory" in capsys.readouterr().err and len(calls) == 1
+
+
+def test_pair_evals_script_pairs_two_runs_files(tmp_path, capsys):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("pair_evals", ROOT / "experiments" / "pair_evals.py")
+    pair_evals = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pair_evals)
+    disp = [[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0], [0.4, 0.0, 0.0]]
+
+    def metrics(name, pos, head, fell, d=disp):
+        p = tmp_path / name / "metrics.json"
+        p.parent.mkdir()
+        p.write_text(json.dumps({"groups": {"0.9": dict(displacement=d, pos_err=pos, heading_err=head, fell=fell)}}))
+        return str(p)
+
+    base = metrics("base", [0.2, 0.3, 0.4, 9.0], [0.1] * 4, [0, 0, 0, 1])
+    other = metrics("other", [0.1, 0.1, 0.2, 0.1], [0.1, 0.2, 0.3, 0.1], [0, 0, 0, 0])
+    moved = metrics("moved", [0.1] * 4, [0.1] * 4, [0] * 4, d=[[0.5, 0.0, 0.0]] * 4)
+    assert pair_evals.main([base, other, moved]) == 0
+    out = capsys.readouterr().out
+    # as above: 3 robots stood in both; position -1/6 (0.0333), heading +0.1 (0.0577)
+    assert f"{other}\n  0.9 s: 3 robots, position -0.167 (0.033) m [-5.0 se], heading +0.100 (0.058) rad [+1.7 se]" in out
+    assert f"{moved}: nothing paired" in out
+    with pytest.raises(SystemExit):  # argparse: at least one file to pair
+        pair_evals.main([base])
+    assert pair_evals.main([base, str(tmp_path / "nope.json")]) == 2
+    assert "nope.json: no such file" in capsys.readouterr().err

@@ -1,0 +1,55 @@
+"""Per-robot paired differences between single-protocol evaluations of different runs.
+
+    python experiments/pair_evals.py BASE/metrics.json OTHER/metrics.json [MORE/metrics.json ...]
+
+Each file is the `metrics.json` that `p2p-mjx sweep-report --evaluate N` (or `sweep.evaluate_sweep`)
+writes per variant, with the per-robot lists (displacement, pos_err, heading_err, fell). Every OTHER is
+paired against BASE, group by group, by `sweep_report.paired_vs_base`: only groups with the same
+commanded displacements (same seed and n), over the robots that stood in both. `sweep-report` pairs
+within one sweep only; this pairs across sweeps, e.g. a variant against an earlier run's row.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+from p2p_mjx.sweep_report import paired_vs_base
+
+
+def _ratio(d: float, se: float) -> float:
+    """d in standard errors (NaN where every pair had the same difference: se = 0)."""
+    return d / se if se > 0 else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    ap.add_argument("base", help="the eval_single metrics.json every other is paired against")
+    ap.add_argument("others", nargs="+", help="eval_single metrics.json files to pair against BASE")
+    args = ap.parse_args(argv)
+    argv = [args.base, *args.others]
+    evals = {}
+    for p in argv:
+        path = pathlib.Path(p)
+        if not path.is_file():
+            print(f"{p}: no such file (expected an eval_single metrics.json)", file=sys.stderr)
+            return 2
+        evals[p] = json.loads(path.read_text())
+    base = argv[0]
+    pairs = paired_vs_base(evals, base)
+    print(f"paired against {base} (difference = other - base; standard error in brackets)")
+    for name in argv[1:]:
+        rows = pairs.get(name)
+        if not rows:
+            print(f"{name}: nothing paired (different seed, n or displacements, or no per-robot lists)")
+            continue
+        print(name)
+        for t, (n, dp, sp, dh, sh) in rows.items():
+            print(f"  {t} s: {n} robots, position {dp:+.3f} ({sp:.3f}) m [{_ratio(dp, sp):+.1f} se], "
+                  f"heading {dh:+.3f} ({sh:.3f}) rad [{_ratio(dh, sh):+.1f} se]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
