@@ -35,7 +35,11 @@ def main(argv: list[str] | None = None) -> int:
         if not path.is_file():
             print(f"{p}: no such file (expected an eval_single metrics.json)", file=sys.stderr)
             return 2
-        evals[p] = json.loads(path.read_text())
+        try:
+            evals[p] = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            print(f"{p}: not JSON ({e}); expected an eval_single metrics.json", file=sys.stderr)
+            return 2
     base = argv[0]
     pairs = paired_vs_base(evals, base)
     print(f"paired against {base} (difference = other - base; standard error in brackets)")

@@ -178,3 +178,6 @@ def test_pair_evals_script_pairs_two_runs_files(tmp_path, capsys):
         pair_evals.main([base])
     assert pair_evals.main([base, str(tmp_path / "nope.json")]) == 2
     assert "nope.json: no such file" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text("{not json")
+    assert pair_evals.main([base, str(tmp_path / "bad.json")]) == 2
+    assert "bad.json: not JSON" in capsys.readouterr().err
