@@ -478,6 +478,20 @@ def read_histories(run_dir) -> dict[str, list[dict]]:
     return out
 
 
+def evaluate_export(run_dir, npz, n_per_group: int = 1000, durations=None, seed: int = 0) -> dict:
+    """`evaluate.single_p2p` (with its per-robot lists) of the export `npz` under run_dir's env config,
+    its reward weights reset to the defaults (rewards do not enter the protocol's errors). What
+    evaluate_sweep runs per variant; for a single run, e.g. to pair it with a sweep's variants."""
+    from p2p_mjx import evaluate
+    from p2p_mjx.checkpoint import load_config
+    from p2p_mjx.policy_np import NumpyPolicy
+
+    env_cfg = dataclasses.replace(load_config(run_dir)[0], rewards=RewardWeights())
+    return evaluate.single_p2p(evaluate.jax_policy(NumpyPolicy.load(npz)), env_cfg, n_per_group=n_per_group,
+                               durations=tuple(durations) if durations is not None else evaluate.DURATIONS,
+                               seed=seed)
+
+
 def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int = 0, write: bool = True,
                    skip_evaluated: bool = False) -> dict:
     """name -> `evaluate.single_p2p` result of each variant's exported policy (DIR/<name>/policy.npz).
@@ -492,9 +506,8 @@ def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int =
     write: also evaluate.write(result, DIR/<name>/eval_single). skip_evaluated: leave out variants that
     already have DIR/<name>/eval_single/metrics.json."""
     from p2p_mjx import evaluate
-    from p2p_mjx.checkpoint import Checkpointer, load_config
+    from p2p_mjx.checkpoint import Checkpointer
     from p2p_mjx.export import export_policy
-    from p2p_mjx.policy_np import NumpyPolicy
 
     out = {}
     for v in read_sweep(run_dir)["variants"]:
@@ -507,10 +520,7 @@ def evaluate_sweep(run_dir, n_per_group: int = 1000, durations=None, seed: int =
             npz = d / "policy.npz"
         else:
             continue
-        env_cfg = dataclasses.replace(load_config(d)[0], rewards=RewardWeights())
-        res = evaluate.single_p2p(evaluate.jax_policy(NumpyPolicy.load(npz)), env_cfg, n_per_group=n_per_group,
-                                  durations=tuple(durations) if durations is not None else evaluate.DURATIONS,
-                                  seed=seed)
+        res = evaluate_export(d, npz, n_per_group=n_per_group, durations=durations, seed=seed)
         if write:
             evaluate.write(res, d / "eval_single")
         out[v["name"]] = res
