@@ -136,7 +136,7 @@ if [ "${TRAIN_MIN:-0}" != 0 ]; then
 import csv
 import os
 rows = list(csv.DictReader(open(os.environ["RUN"] + "/metrics.csv")))
-keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "move_end/position", "move_end/heading", "move_end/progress", "fell", "lr"]
+keys = ["update", "env_steps", "wall_s", "env_steps_per_s", "episode/return", "episode/length", "move_end/position", "move_end/heading", "move_end/progress", "stop_end/position", "fell", "lr"]
 for r in rows[:: max(len(rows) // 15, 1)] + rows[-1:]:
     print({k: f"{float(r[k]):.4g}" for k in keys if k in r and r[k]})
 PY

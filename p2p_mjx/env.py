@@ -67,8 +67,10 @@ class State:
     key: jax.Array
 
 
-# Per-step metrics that are nonzero only at the end of a moving period (see P2PEnv._error_metrics).
-MOVE_END_METRICS = ("move_end/count", "move_end/position", "move_end/heading", "move_end/distance")
+# Per-step metrics that are nonzero only at the end of a moving period (see P2PEnv._error_metrics):
+# every move's ("move_end/") and those of the moves a standing period follows ("stop_end/").
+MOVE_END_METRICS = tuple(f"{ev}/{k}" for ev in ("move_end", "stop_end")
+                         for k in ("count", "position", "heading", "distance"))
 
 
 class P2PEnv:
@@ -253,7 +255,8 @@ class P2PEnv:
         done = fell | truncation
         cmd, shifted = commands.advance(cmd, k_cmd, meas["pos"][:2], yaw, cfg.commands, self.dt)
         metrics = {f"reward/{k}": v for k, v in terms.items()}
-        metrics.update(self._error_metrics(state.targets, meas, yaw, shifted & ~standing, state.cmd.xi0))
+        metrics.update(self._error_metrics(state.targets, meas, yaw, shifted & ~standing, state.cmd.xi0,
+                                           commands.is_standing(state.cmd.xi1, cfg.commands)))
         new = state.replace(data=data, cmd=cmd, ctrl=ctrl, gait=gm, yaw=yaw, key=key, reward=reward,
                             done=done.astype(jnp.float32), metrics=metrics,
                             info={"truncation": truncation.astype(jnp.float32), "steps": steps,
@@ -391,10 +394,12 @@ class P2PEnv:
         return ("err/position_track", "err/heading_track", "err/position_final", "err/heading_final",
                 "standing", "fell", *MOVE_END_METRICS)
 
-    def _error_metrics(self, t: Targets, meas, yaw, move_end, xi0) -> dict:
+    def _error_metrics(self, t: Targets, meas, yaw, move_end, xi0, stop_next) -> dict:
         e_pos = jnp.linalg.norm(t.p_end - meas["pos"][:2])
         e_yaw = jnp.abs(t.th_end - yaw)
+        dist = jnp.linalg.norm(xi0[:2])
         m = move_end.astype(jnp.float32)  # this step ended a moving period (the clock shifted)
+        s = m * stop_next.astype(jnp.float32)  # ... and a standing period follows it
         return {"err/position_track": jnp.linalg.norm(t.p_hat - meas["pos"][:2]),
                 "err/heading_track": jnp.abs(t.th_hat - yaw),
                 "err/position_final": e_pos, "err/heading_final": e_yaw,
@@ -403,7 +408,11 @@ class P2PEnv:
                 # mean error to the commanded end pose at the moment each move's period ends
                 "move_end/count": m, "move_end/position": m * e_pos, "move_end/heading": m * e_yaw,
                 # the commanded distance of that move (= its position error had the robot stood still)
-                "move_end/distance": m * jnp.linalg.norm(xi0[:2])}
+                "move_end/distance": m * dist,
+                # the same over the moves a stop follows, the protocols' case (stand, move, stand): a
+                # lag there stays as error, while a move that a move follows starts from wherever it is
+                "stop_end/count": s, "stop_end/position": s * e_pos, "stop_end/heading": s * e_yaw,
+                "stop_end/distance": s * dist}
 
     # ------------------------------------------------------------------------ scripted commands
     def set_script(self, state: State, xis, durations) -> State:

@@ -12,8 +12,9 @@ PANELS = (
     ("episode return", ("episode/return",)),
     ("episode length (steps)", ("episode/length",)),
     ("tracking errors", ("err/",)),
-    ("error when a move's period ends", ("move_end/position", "move_end/heading")),
-    ("share of the commanded distance covered", ("move_end/progress",)),
+    ("error when a move's period ends", ("move_end/position", "move_end/heading", "stop_end/position",
+                                         "stop_end/heading")),
+    ("share of the commanded distance covered", ("move_end/progress", "stop_end/progress")),
     ("reward terms (weighted)", ("reward/",)),
     ("losses", ("loss/policy_loss", "loss/v_loss", "loss/entropy_loss")),
     ("KL and learning rate", ("loss/kl_mean", "lr")),
@@ -71,8 +72,9 @@ def plot_run(run_dir, out=None, x: str = "env_steps") -> pathlib.Path:
     nrow = math.ceil(len(panels) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.4 * nrow), squeeze=False)
     for ax, (title, names) in zip(axes.flat, panels):
+        mixed = len({k.split("/", 1)[0] for k in names}) > 1  # e.g. move_end/ and stop_end/: full names
         for k in names:
-            ax.plot(xs, cols[k], label=k.split("/", 1)[-1] if len(names) > 1 else None, lw=1)
+            ax.plot(xs, cols[k], label=(k if mixed else k.split("/", 1)[-1]) if len(names) > 1 else None, lw=1)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel(x)
         ax.grid(alpha=0.3)

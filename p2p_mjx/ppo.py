@@ -204,6 +204,9 @@ def place(ts: TrainState, mesh: Mesh) -> TrainState:
     return jax.tree.map(put, ts, state_shardings(mesh, ts))
 
 
+EVENTS = ("move_end", "stop_end")  # every move's end; the ends of the moves a stop follows
+
+
 def event_means(m: dict, axis_name=None) -> dict:
     """The env's move-end metrics as means over events, not steps: "move_end/count" is 1 on the step
     that ends a moving period, "move_end/position|heading" the error there and "move_end/distance" the
@@ -211,18 +214,22 @@ def event_means(m: dict, axis_name=None) -> dict:
     the rollout), the mean error and distance over them (NaN when none ended), and "move_end/progress"
     = 1 - sum(error) / sum(distance): the share of the commanded distance covered (0 for a robot that
     stands still; unlike the mean error it does not favour the short moves that end in short
-    episodes; a pure turn adds its drift to the error and nothing to the distance). `axis_name`: also sum over the devices of that shard_map axis."""
-    if "move_end/count" not in m:
-        return {}
+    episodes; a pure turn adds its drift to the error and nothing to the distance). The same for every
+    prefix of EVENTS the metrics hold ("stop_end/...": the moves a standing period follows).
+    `axis_name`: also sum over the devices of that shard_map axis."""
     total = (lambda x: jax.lax.psum(jnp.sum(x), axis_name)) if axis_name else jnp.sum
-    n = total(m["move_end/count"])
-    out = {"move_end/count": n}
-    for k in ("move_end/position", "move_end/heading", "move_end/distance"):
-        if k in m:
-            out[k] = jnp.where(n > 0, total(m[k]) / jnp.maximum(n, 1.0), jnp.nan)
-    if "move_end/distance" in m:  # share of the commanded distance covered: 1 = on target, 0 = stood still
-        d = total(m["move_end/distance"])
-        out["move_end/progress"] = jnp.where(d > 0, 1.0 - total(m["move_end/position"]) / jnp.maximum(d, 1e-9), jnp.nan)
+    out = {}
+    for ev in EVENTS:
+        if f"{ev}/count" not in m:
+            continue
+        n = total(m[f"{ev}/count"])
+        out[f"{ev}/count"] = n
+        for k in (f"{ev}/position", f"{ev}/heading", f"{ev}/distance"):
+            if k in m:
+                out[k] = jnp.where(n > 0, total(m[k]) / jnp.maximum(n, 1.0), jnp.nan)
+        if f"{ev}/distance" in m:  # share of the commanded distance covered: 1 = on target, 0 = stood still
+            d = total(m[f"{ev}/distance"])
+            out[f"{ev}/progress"] = jnp.where(d > 0, 1.0 - total(m[f"{ev}/position"]) / jnp.maximum(d, 1e-9), jnp.nan)
     return out
 
 

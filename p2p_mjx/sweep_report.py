@@ -20,6 +20,7 @@ from p2p_mjx.errors import UserError
 # training-time metrics that mean the same under any reward weights (metrics.csv columns)
 TRACKING = (("move_end/position", "period-end position error (m)"),
             ("move_end/heading", "period-end heading error (rad)"),
+            ("stop_end/position", "period-end position error, moves a stop follows (m)"),
             ("move_end/progress", "share of the commanded distance covered"),
             ("fell", "falls per robot-step"))
 

@@ -37,7 +37,7 @@ METRICS_CSV = "metrics.csv"
 # what the progress bar shows (when the env reports it)
 _BAR = {"reward/total": "rew", "episode/return": "ep_ret", "err/position": "e_pos", "err/heading": "e_yaw",
         "err/position_track": "e_pos", "err/heading_track": "e_yaw", "move_end/position": "e_end",
-        "move_end/progress": "prog", "lr": "lr"}
+        "stop_end/position": "e_stop", "move_end/progress": "prog", "lr": "lr"}
 
 
 class TrainingDiverged(UserError):

@@ -217,3 +217,28 @@ def test_move_end_metrics_only_on_the_step_that_ends_a_move(env_det):
     assert np.all(e_pos > 0.2)  # zero actions: the robot is still near the start, 0.32 m from the end pose
     np.testing.assert_allclose(after.metrics["move_end/distance"], np.hypot(0.3, 0.1), rtol=1e-6)  # |xi0_xy|
     np.testing.assert_array_equal(st.metrics["move_end/distance"], 0.0)  # mid-move
+    # the script is over, so a standing period follows this move: it is also a stop_end event
+    np.testing.assert_array_equal(after.metrics["stop_end/count"], 1.0)
+    np.testing.assert_allclose(after.metrics["stop_end/position"], e_pos, rtol=1e-5)
+    np.testing.assert_allclose(after.metrics["stop_end/heading"], e_yaw, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(after.metrics["stop_end/distance"], np.hypot(0.3, 0.1), rtol=1e-6)
+    np.testing.assert_array_equal(st.metrics["stop_end/count"], 0.0)  # mid-move
+
+
+def test_stop_end_metrics_leave_out_a_move_that_a_move_follows(env_det):
+    """The same move's end with another move queued as xi1: a move_end event, not a stop_end one."""
+    ce, env = env_det, env_det.env
+    one = jax.tree.map(lambda x: x[0], ce.reset(ce.keys(6)))
+    one = env.set_script(one, [[0.3, 0.1, -0.2]], [0.9])
+    n0 = int(round(float(one.cmd.T0) / DT))
+    one = one.replace(cmd=one.cmd.replace(k_timer=jnp.int32(n0 - 1)))
+    st = ce.step(jax.tree.map(lambda x: jnp.stack([x] * 8), one), ce.zeros(), ce.weights)
+    n1 = int(round(0.9 / DT))
+    nxt = jnp.broadcast_to(jnp.array([0.2, 0.0, 0.1]), st.cmd.xi1.shape)
+    before = st.replace(cmd=st.cmd.replace(k_timer=jnp.full_like(st.cmd.k_timer, n1 - 1), xi1=nxt))
+    after = ce.step(before, ce.zeros(), ce.weights)
+    np.testing.assert_array_equal(after.metrics["move_end/count"], 1.0)
+    np.testing.assert_array_equal(after.metrics["stop_end/count"], 0.0)
+    np.testing.assert_array_equal(after.metrics["stop_end/position"], 0.0)
+    np.testing.assert_array_equal(after.metrics["stop_end/distance"], 0.0)
+    np.testing.assert_allclose(after.cmd.xi0, nxt)  # the queued move runs now

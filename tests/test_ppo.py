@@ -270,6 +270,16 @@ def test_event_means_average_over_moves_not_steps():
                        "move_end/distance": dist})
     np.testing.assert_allclose(float(out["move_end/distance"]), 1.0, rtol=1e-6)
     np.testing.assert_allclose(float(out["move_end/progress"]), 0.7, rtol=1e-6)
+    # stop_end: only the second move (0.4 m short of 1.5 m) had a stop after it: its own means and
+    # progress 1 - 0.4 / 1.5, beside move_end's unchanged ones
+    stop = jnp.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    out = event_means({"move_end/count": count, "move_end/position": pos, "move_end/distance": dist,
+                       "stop_end/count": stop, "stop_end/position": stop * pos, "stop_end/distance": stop * dist})
+    assert float(out["stop_end/count"]) == 1.0 and float(out["move_end/count"]) == 2.0
+    np.testing.assert_allclose(float(out["stop_end/position"]), 0.4, rtol=1e-6)
+    np.testing.assert_allclose(float(out["stop_end/progress"]), 1 - 0.4 / 1.5, rtol=1e-6)
+    np.testing.assert_allclose(float(out["move_end/progress"]), 0.7, rtol=1e-6)
+    assert "stop_end/heading" not in out
 
 
 def test_metrics_csv_widens_for_a_new_column(tmp_path):

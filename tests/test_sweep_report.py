@@ -9,7 +9,8 @@ from p2p_mjx import sweep_report
 from p2p_mjx.cli import main
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-COLS = ["update", "env_steps", "move_end/position", "move_end/heading", "move_end/progress", "fell"]
+COLS = ["update", "env_steps", "move_end/position", "move_end/heading", "stop_end/position", "move_end/progress",
+        "fell"]
 
 
 def _variant(root, name, rows, eval_groups=None):
@@ -33,10 +34,10 @@ def _group(t, pos, head, fall):
 def fake_sweep(tmp_path):
     root = tmp_path / "abl"
     # base: last two rows average to position 0.25, heading 0.11; variant b diverged-free, one update fewer
-    _variant(root, "position_log=4", [[1, 100, 0.40, 0.20, 0.3, 0.01], [2, 200, 0.30, 0.12, 0.5, 0.0],
-                                      [3, 300, 0.20, 0.10, 0.7, 0.0]],
+    _variant(root, "position_log=4", [[1, 100, 0.40, 0.20, 0.5, 0.3, 0.01], [2, 200, 0.30, 0.12, 0.4, 0.5, 0.0],
+                                      [3, 300, 0.20, 0.10, 0.3, 0.7, 0.0]],
              {"0.9": _group(0.9, 0.2, 0.1, 0.0), "3.6": _group(3.6, 0.3, 0.12, 0.125)})
-    _variant(root, "position_log=16", [[1, 100, 0.35, 0.15, 0.4, 0.02], [2, 200, 0.15, 0.09, 0.9, 0.0]],
+    _variant(root, "position_log=16", [[1, 100, 0.35, 0.15, 0.3, 0.4, 0.02], [2, 200, 0.15, 0.09, 0.2, 0.9, 0.0]],
              {"0.9": _group(0.9, 0.1, 0.05, 0.0), "3.6": _group(3.6, 0.2, 0.06, 0.0)})
     (root / "sweep.json").write_text(json.dumps({"update": 3, "num_updates": 10, "variants": [
         {"name": "position_log=4", "dir": "position_log=4", "seed": 0, "changed": {}, "diverged_at": None},
@@ -50,6 +51,7 @@ def test_training_summary_is_the_mean_of_the_last_rows(fake_sweep):
     s = sweep_report.training_summary(sweep.read_histories(fake_sweep), last=2)
     assert s["position_log=4"]["move_end/position"] == pytest.approx(0.25)  # (0.30 + 0.20) / 2
     assert s["position_log=4"]["move_end/heading"] == pytest.approx(0.11)
+    assert s["position_log=4"]["stop_end/position"] == pytest.approx(0.35)  # (0.4 + 0.3) / 2
     assert s["position_log=4"]["updates"] == 3 and s["position_log=4"]["env_steps"] == 300
     assert s["position_log=16"]["move_end/progress"] == pytest.approx(0.65)  # (0.4 + 0.9) / 2
     assert s["position_log=16"]["fell"] == pytest.approx(0.01)
@@ -59,8 +61,8 @@ def test_report_writes_table_and_figures(fake_sweep, tmp_path):
     out = tmp_path / "report"
     assert main(["sweep-report", str(fake_sweep), "--out", str(out), "--last", "2"]) == 0
     md = (out / "report.md").read_text()
-    assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.6 | 0 |" in md
-    assert "| position_log=16 | position_log=16 | 0 | 2 | 200 | 0.25 | 0.12 | 0.65 | 0.01 |" in md
+    assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.35 | 0.6 | 0 |" in md
+    assert "| position_log=16 | position_log=16 | 0 | 2 | 200 | 0.25 | 0.12 | 0.25 | 0.65 | 0.01 |" in md
     assert "| position_log=16 | 3.6 | 8 | 0.2000 |" in md  # the evaluation rows
     assert "update 3 of 10" in md and "(8 robots per duration group" in md
     assert (out / "curves.png").stat().st_size > 0 and (out / "errors.png").stat().st_size > 0
@@ -89,7 +91,7 @@ def test_results_md_carries_the_ablation(fake_sweep, tmp_path, capsys):
     text = md.read_text()
     assert "## Log-term screen" in text and "No evaluation of a default policy yet" in text
     assert "Trained by `cmd` on card X." in text
-    assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.6 | 0 |" in text
+    assert "| position_log=4 | (base) | 0 | 3 | 300 | 0.25 | 0.11 | 0.35 | 0.6 | 0 |" in text
     links = [l.split("](")[1].rstrip(")") for l in text.splitlines() if l.startswith("![")]
     assert links == ["figures/ablation_curves.png", "figures/ablation_errors.png"]
     assert all((md.parent / l).is_file() for l in links)
