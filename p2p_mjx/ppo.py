@@ -204,9 +204,6 @@ def place(ts: TrainState, mesh: Mesh) -> TrainState:
     return jax.tree.map(put, ts, state_shardings(mesh, ts))
 
 
-EVENTS = ("move_end", "stop_end")  # every move's end; the ends of the moves a stop follows
-
-
 def event_means(m: dict, axis_name=None) -> dict:
     """The env's move-end metrics as means over events, not steps: "move_end/count" is 1 on the step
     that ends a moving period, "move_end/position|heading" the error there and "move_end/distance" the
@@ -215,13 +212,11 @@ def event_means(m: dict, axis_name=None) -> dict:
     = 1 - sum(error) / sum(distance): the share of the commanded distance covered (0 for a robot that
     stands still; unlike the mean error it does not favour the short moves that end in short
     episodes; a pure turn adds its drift to the error and nothing to the distance). The same for every
-    prefix of EVENTS the metrics hold ("stop_end/...": the moves a standing period follows).
-    `axis_name`: also sum over the devices of that shard_map axis."""
+    other event the env counts as "<event>/count" (P2PEnv's "stop_end/...": the moves a standing period
+    follows). `axis_name`: also sum over the devices of that shard_map axis."""
     total = (lambda x: jax.lax.psum(jnp.sum(x), axis_name)) if axis_name else jnp.sum
     out = {}
-    for ev in EVENTS:
-        if f"{ev}/count" not in m:
-            continue
+    for ev in sorted(k[:-len("/count")] for k in m if k.endswith("/count")):
         n = total(m[f"{ev}/count"])
         out[f"{ev}/count"] = n
         for k in (f"{ev}/position", f"{ev}/heading", f"{ev}/distance"):

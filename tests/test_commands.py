@@ -191,17 +191,23 @@ def test_scripted_commands_via_env(env_det):
     np.testing.assert_allclose(batch.targets.p_end[0], batch.cmd.start_xy[0] + R @ np.array([0.4, -0.1]), atol=1e-5)
 
 
+def _scripted_move_started(ce):
+    """8 robots whose standing first period has just ended into the scripted move (0.3, 0.1, -0.2)
+    of 0.9 s, with nothing after it in the script (so a standing period follows)."""
+    one = jax.tree.map(lambda x: x[0], ce.reset(ce.keys(6)))
+    one = ce.env.set_script(one, [[0.3, 0.1, -0.2]], [0.9])
+    n0 = int(round(float(one.cmd.T0) / DT))
+    one = one.replace(cmd=one.cmd.replace(k_timer=jnp.int32(n0 - 1)))  # the standing period ends next
+    return ce.step(jax.tree.map(lambda x: jnp.stack([x] * 8), one), ce.zeros(), ce.weights)
+
+
 def test_move_end_metrics_only_on_the_step_that_ends_a_move(env_det):
     """move_end/count is 1 on the step whose clock shift ends a moving period (0 when a standing
     period ends, 0 mid-period), and move_end/position|heading are then the distance and heading error
     to that period's end pose, p_end and th_end as they were before the step; move_end/distance the
     commanded distance |(px0, py0)|."""
-    ce, env = env_det, env_det.env
-    one = jax.tree.map(lambda x: x[0], ce.reset(ce.keys(6)))
-    one = env.set_script(one, [[0.3, 0.1, -0.2]], [0.9])
-    n0 = int(round(float(one.cmd.T0) / DT))
-    one = one.replace(cmd=one.cmd.replace(k_timer=jnp.int32(n0 - 1)))  # the standing period ends next
-    st = ce.step(jax.tree.map(lambda x: jnp.stack([x] * 8), one), ce.zeros(), ce.weights)
+    ce = env_det
+    st = _scripted_move_started(ce)
     assert not bool(st.targets.standing[0])  # the scripted move is running now
     np.testing.assert_array_equal(st.metrics["move_end/count"], 0.0)  # a standing period ended
     st = ce.step(st, ce.zeros(), ce.weights)
@@ -227,12 +233,8 @@ def test_move_end_metrics_only_on_the_step_that_ends_a_move(env_det):
 
 def test_stop_end_metrics_leave_out_a_move_that_a_move_follows(env_det):
     """The same move's end with another move queued as xi1: a move_end event, not a stop_end one."""
-    ce, env = env_det, env_det.env
-    one = jax.tree.map(lambda x: x[0], ce.reset(ce.keys(6)))
-    one = env.set_script(one, [[0.3, 0.1, -0.2]], [0.9])
-    n0 = int(round(float(one.cmd.T0) / DT))
-    one = one.replace(cmd=one.cmd.replace(k_timer=jnp.int32(n0 - 1)))
-    st = ce.step(jax.tree.map(lambda x: jnp.stack([x] * 8), one), ce.zeros(), ce.weights)
+    ce = env_det
+    st = _scripted_move_started(ce)
     n1 = int(round(0.9 / DT))
     nxt = jnp.broadcast_to(jnp.array([0.2, 0.0, 0.1]), st.cmd.xi1.shape)
     before = st.replace(cmd=st.cmd.replace(k_timer=jnp.full_like(st.cmd.k_timer, n1 - 1), xi1=nxt))
