@@ -84,6 +84,12 @@ class CommandConfig(_Validated):
     # as the public reference code does; while early episodes are shorter than a standing period (~2 s)
     # the standing start means a learner sees almost no move commands.
     reset_moving: bool = False
+    # Not in the paper (False = the method as published): a standing period that follows a move keeps
+    # that move's end pose as its target (its start pose, hence p_hat = p_end and th_hat = th_end), not
+    # the pose the robot stopped at; a stand after a stand keeps the same one. The protocols score the
+    # pose at rest against the move's target, which the published targets forget at the move's end:
+    # the heading term, the critic's 2 (p_hat - p) and RewardWeights.rest_position then see it.
+    hold_move_target: bool = False
 
     def validate(self):
         for n in ("vx_range", "vy_range", "wz_range", "duration_range"):
@@ -174,6 +180,9 @@ class RewardWeights(_Validated):
     # (rewards.velocity_coarse / position_coarse; experiments/configs/fast_coarse.gin).
     velocity_coarse: float = 0.0
     position_coarse: float = 0.0
+    # Not in the paper (0 = off): position_log's kernel on |p_end - p| while standing
+    # (rewards.rest_position); with CommandConfig.hold_move_target it scores the pose at rest.
+    rest_position: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)

@@ -108,12 +108,25 @@ def position(c):
     return (jnp.exp(-10 * e) - 0.5 * e) * _moving(c)
 
 
+def _end_log(c):
+    """-1.3 log(clip(2 |p_end - p|, 1e-3, 1) + 1e-5): >= 0, 0 beyond 0.5 m, 8.967 at the end point."""
+    return -1.3 * jnp.log(jnp.clip(2 * _n(c.p_end - c.p), 1e-3, 1.0) + 1e-5)
+
+
 @term
 def position_log(c):
     """The log term of the position reward: -1.3 log(clip(2 |p_end - p|, 1e-3, 1) + 1e-5), >= 0, grows
     sharply within 0.5 m of the period's end point (pulls the final pose onto it)."""
-    e_end = _n(c.p_end - c.p)
-    return -1.3 * jnp.log(jnp.clip(2 * e_end, 1e-3, 1.0) + 1e-5) * _moving(c)
+    return _end_log(c) * _moving(c)
+
+
+@term
+def rest_position(c):
+    """Not in the paper (weight 0 by default): position_log's kernel while standing. With
+    CommandConfig.hold_move_target, p_end in the stand after a move is that move's end point, so this
+    scores the pose the robot comes to rest at, where the protocols measure; without it, p_end is where
+    the stand began (a drift penalty)."""
+    return _end_log(c) * c.standing
 
 
 @term

@@ -59,6 +59,59 @@ def test_shift_exactly_when_timer_reaches_one(xi0):
     assert np.min(np.abs(float(c.T1) - np.array([0.9, 1.8, 2.7, 3.6]))) < 1e-5  # a fresh sample
 
 
+HOLD = dataclasses.replace(CFG, hold_move_target=True)
+advance_hold = jax.jit(lambda c, k, xy, yaw: commands.advance(c, k, xy, yaw, HOLD, DT))
+
+
+def _end_period(c, adv, xy, yaw):
+    """Advance to the step whose clock shift ends the current period; returns the shifted command."""
+    c = c.replace(k_timer=jnp.int32(int(round(float(c.T0) / DT)) - 1))
+    c, done = adv(c, jax.random.PRNGKey(2), xy, yaw)
+    assert bool(done)
+    return c
+
+
+def test_hold_move_target_keeps_the_move_end_pose_through_the_stands_after_it():
+    """A move from (1, 2) at yaw pi/2 by (0.3, 0.1, 0.2) ends at (1 - 0.1, 2 + 0.3) = (0.9, 2.3), yaw
+    pi/2 + 0.2; the robot stopped short at (0.95, 2.1), yaw 1.6. With hold_move_target the stand after
+    it starts at the move's end pose, so its targets (p_hat = p_end, th_hat = th_end) are that pose; a
+    stand after the stand keeps it; the next move starts from where the robot is. Off: the robot's pose."""
+    xy, yaw = jnp.array([0.95, 2.1]), jnp.float32(1.6)
+    move = _cmd(xi0=(0.3, 0.1, 0.2), xi1=(0.0, 0.0, 0.0), T0=0.9).replace(
+        start_xy=jnp.array([1.0, 2.0]), start_yaw=jnp.float32(np.pi / 2))
+    off = _end_period(move, advance, xy, yaw)
+    np.testing.assert_allclose(off.start_xy, [0.95, 2.1])
+    assert float(off.start_yaw) == pytest.approx(1.6)
+    held = _end_period(move, advance_hold, xy, yaw)
+    assert bool(commands.is_standing(held.xi0, HOLD))
+    np.testing.assert_allclose(held.start_xy, [0.9, 2.3], atol=1e-6)
+    assert float(held.start_yaw) == pytest.approx(np.pi / 2 + 0.2, abs=1e-6)
+    p_hat, p_end, th_hat, th_end, *_ = targets(held.xi0, held.T0, jnp.float32(0.0), held.start_xy, held.start_yaw,
+                                               xy, yaw, jnp.zeros(2), jnp.float32(0.0))
+    np.testing.assert_allclose(p_hat, [0.9, 2.3], atol=1e-6)
+    np.testing.assert_allclose(p_end, [0.9, 2.3], atol=1e-6)
+    assert float(th_hat) == pytest.approx(np.pi / 2 + 0.2, abs=1e-6) and float(th_end) == float(th_hat)
+    # the stand ends into another stand: the target stays (the robot drifted to (0.97, 2.15))
+    again = _end_period(held.replace(xi1=jnp.zeros(3)), advance_hold, jnp.array([0.97, 2.15]), jnp.float32(1.7))
+    np.testing.assert_allclose(again.start_xy, [0.9, 2.3], atol=1e-6)
+    assert float(again.start_yaw) == pytest.approx(np.pi / 2 + 0.2, abs=1e-6)
+    # ... and then into a move: its displacement is in the frame of the pose the robot is at
+    nxt = _end_period(again.replace(xi1=jnp.array([0.2, 0.0, 0.0])), advance_hold, jnp.array([0.96, 2.2]),
+                      jnp.float32(1.65))
+    np.testing.assert_allclose(nxt.start_xy, [0.96, 2.2], atol=1e-6)
+    assert float(nxt.start_yaw) == pytest.approx(1.65)
+
+
+def test_hold_move_target_leaves_a_move_after_a_move_at_the_robots_pose():
+    xy, yaw = jnp.array([0.95, 2.1]), jnp.float32(1.6)
+    move = _cmd(xi0=(0.3, 0.1, 0.2), xi1=(0.2, 0.0, 0.1), T0=0.9).replace(
+        start_xy=jnp.array([1.0, 2.0]), start_yaw=jnp.float32(np.pi / 2))
+    c = _end_period(move, advance_hold, xy, yaw)
+    np.testing.assert_allclose(c.xi0, [0.2, 0.0, 0.1])
+    np.testing.assert_allclose(c.start_xy, [0.95, 2.1])
+    assert float(c.start_yaw) == pytest.approx(1.6)
+
+
 def test_clocks_freeze_while_standing_and_run_when_moving():
     key, xy, yaw = jax.random.PRNGKey(1), jnp.zeros(2), jnp.float32(0.0)
     stand, move = _cmd(xi0=(0.0, 0.0, 0.0), T0=3.6), _cmd(xi0=(0.2, 0.0, 0.0), T0=3.6)

@@ -32,6 +32,11 @@ CASES = {  # term: [(overrides, expected, hand computation)]
         (dict(p_end=A([0.1, 0.0])), -1.3 * np.log(0.2 + 1e-5)),  # e_end = 0.1 -> 2 e_end = 0.2
         (dict(), -1.3 * np.log(1e-3 + 1e-5)),  # at the end point: clip(0) -> 1e-3: 8.96715
         (dict(p_end=A([0.1, 0.0]), standing=1.0), 0.0)],  # gated off while standing
+    "rest_position": [  # position_log's kernel, only while standing
+        (dict(p_end=A([0.06, 0.08]), standing=1.0), -1.3 * np.log(0.2 + 1e-5)),  # e_end = 0.1
+        (dict(p_end=A([0.3, 0.4]), standing=1.0), -1.3 * np.log(1.0 + 1e-5)),  # e_end = 0.5 -> clip(1.0)
+        (dict(standing=1.0), -1.3 * np.log(1e-3 + 1e-5)),  # at rest on the target: 8.96715
+        (dict(p_end=A([0.1, 0.0])), 0.0)],  # 0 while moving
     "velocity": [  # norms of the 3 rows: 0.3, 0.4, 0 -> m = 0.7 / 3
         (dict(vdes_hist=A([[0.5, 0.0]] * 3), vmeas_hist=A([[0.2, 0.0], [0.5, 0.4], [0.5, 0.0]])),
          e(-20 * 0.7 / 3) - 0.7 * 0.7 / 3),
@@ -118,7 +123,8 @@ def test_term(name, i):
 
 def test_registry_matches_weights():
     assert set(rewards.REWARDS) == {f.name for f in dataclasses.fields(RewardWeights)}
-    assert len(rewards.REWARDS) == 33  # REFERENCE.md's 30, the position reward split in two, 2 coarse (off)
+    # REFERENCE.md's 30, the position reward split in two, 2 coarse and rest_position (off by default)
+    assert len(rewards.REWARDS) == 34
 
 
 def test_weight_signs_stage1():

@@ -346,10 +346,11 @@ def test_resume_args_fill_terms_added_since_the_sweep_started(tmp_path):
     import json
     from p2p_mjx.checkpoint import save_config
     from p2p_mjx.config import EnvConfig, PPOConfig, RewardWeights
-    old = {k: v for k, v in RewardWeights(stop=0.0).as_dict().items() if k not in ("velocity_coarse", "position_coarse")}
+    optional = ("velocity_coarse", "position_coarse", "rest_position")
+    old = {k: v for k, v in RewardWeights(stop=0.0).as_dict().items() if k not in optional}
     (tmp_path / "v0").mkdir()
     save_config(tmp_path / "v0", EnvConfig(), PPOConfig())
     (tmp_path / "sweep.json").write_text(json.dumps({"num_updates": 3, "variants": [
         {"name": "v0", "dir": "v0", "seed": 0, "weights": old}]}))
     w = sweep.resume_args(tmp_path)["weight_list"][0]
-    assert w == {**old, "velocity_coarse": 0.0, "position_coarse": 0.0} and w["stop"] == 0.0
+    assert w == {**old, **dict.fromkeys(optional, 0.0)} and w["stop"] == 0.0
