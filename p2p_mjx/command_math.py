@@ -24,6 +24,14 @@ def is_standing(xi, cfg: CommandConfig, xp=np):
     return xp.linalg.norm(xi, axis=-1) < cfg.standing_threshold
 
 
+def world_displacement(xi0, start_yaw, cfg: CommandConfig, xp=np):
+    """(d_w (2,), th0): the period's displacement in the world frame and its turn, both 0 while
+    standing; p_end = start_xy + d_w and th_end = start_yaw + th0."""
+    moving = 1.0 - xp.asarray(is_standing(xi0, cfg, xp), dtype=xp.float32)
+    d_w = (rot_z(start_yaw, xp) @ xp.stack([xi0[0], xi0[1], 0.0 * xi0[0]]))[:2] * moving
+    return d_w, xi0[2] * moving
+
+
 def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg: CommandConfig, dt: float,
                       xp=np):
     """§4 targets. Returns (p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing).
@@ -31,9 +39,9 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
     The moving targets look one step ahead (phi + dphi, dphi = dt / T0): they are where the robot
     should be after the action taken on this observation.
     """
-    standing = xp.linalg.norm(xi0) < cfg.standing_threshold
+    standing = is_standing(xi0, cfg, xp)
     moving = 1.0 - xp.asarray(standing, dtype=xp.float32)
-    d_w = (rot_z(start_yaw, xp) @ xp.stack([xi0[0], xi0[1], 0.0 * xi0[0]]))[:2] * moving
+    d_w, th0 = world_displacement(xi0, start_yaw, cfg, xp)
     ph = phi + dt / T0
     p_hat = start_xy + d_w * ph
     p_end = start_xy + d_w
@@ -41,7 +49,6 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
     v_des = (d_w / T0 + xp.clip(p_hat - xy, -c, c)) * moving
     a = cfg.target_lowpass
     v_f_new = a * v_f + (1 - a) * v_des
-    th0 = xi0[2] * moving
     th_hat = start_yaw + th0 * ph
     th_end = start_yaw + th0
     w_des = xp.clip(th0 / T0 + cfg.yaw_correction_gain * (th_hat - yaw), -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving

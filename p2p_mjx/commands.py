@@ -14,7 +14,6 @@ from flax import struct
 
 from p2p_mjx import command_math
 from p2p_mjx.config import CommandConfig
-from p2p_mjx.geometry import rot_z
 
 
 @struct.dataclass
@@ -101,11 +100,10 @@ def shift(cmd: CommandState, key, xy, yaw, cfg: CommandConfig) -> CommandState:
     (with cfg.hold_move_target, a standing period's start pose is the ending period's end pose)."""
     xi, T, idx = _next_command(cmd, key, cfg)
     if cfg.hold_move_target:  # static: the published method's code path is unchanged when off
-        xi0 = cmd.xi0 * (1.0 - is_standing(cmd.xi0, cfg).astype(jnp.float32))  # p_end, th_end of §4
-        end_xy = cmd.start_xy + (rot_z(cmd.start_yaw, jnp) @ xi0.at[2].set(0.0))[:2]
-        end_yaw = cmd.start_yaw + xi0[2]
+        d_w, th0 = command_math.world_displacement(cmd.xi0, cmd.start_yaw, cfg, jnp)  # p_end, th_end of §4
         stand_next = is_standing(cmd.xi1, cfg)
-        xy, yaw = jnp.where(stand_next, end_xy, xy), jnp.where(stand_next, end_yaw, yaw)
+        xy = jnp.where(stand_next, cmd.start_xy + d_w, xy)
+        yaw = jnp.where(stand_next, cmd.start_yaw + th0, yaw)
     return cmd.replace(xi0=cmd.xi1, T0=cmd.T1, xi1=xi, T1=T, script_idx=idx,
                        k_timer=jnp.zeros_like(cmd.k_timer), k_move=jnp.zeros_like(cmd.k_move),
                        start_xy=xy, start_yaw=yaw, first_leg=cmd.xi1[1] <= cfg.first_leg_threshold)
