@@ -46,12 +46,14 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
     p_hat = start_xy + d_w * ph
     p_end = start_xy + d_w
     c = cfg.pos_correction_clip
-    v_des = (d_w / T0 + xp.clip(p_hat - xy, -c, c)) * moving
+    to_end = cfg.correction_target == "end"  # a static choice: no trace-time branch on data
+    v_des = (d_w / T0 + xp.clip((p_end if to_end else p_hat) - xy, -c, c)) * moving
     a = cfg.target_lowpass
     v_f_new = a * v_f + (1 - a) * v_des
     th_hat = start_yaw + th0 * ph
     th_end = start_yaw + th0
-    w_des = xp.clip(th0 / T0 + cfg.yaw_correction_gain * (th_hat - yaw), -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
+    w_des = xp.clip(th0 / T0 + cfg.yaw_correction_gain * ((th_end if to_end else th_hat) - yaw),
+                    -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
     w_f_new = a * w_f + (1 - a) * w_des
     return p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing
 

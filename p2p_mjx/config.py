@@ -79,6 +79,10 @@ class CommandConfig(_Validated):
     pos_correction_clip: float = 0.4
     yaw_correction_gain: float = 1.0
     yaw_rate_clip: float = 2.0
+    # Where v_des and w_des correct toward (REFERENCE.md §4): "moving" (the reference code) the moving
+    # point p_hat, th_hat; "end" (the paper's eq. 9-10) the period's end target p_end, th_end. The
+    # clips above apply to both; the paper writes none (bind them large to read it literally).
+    correction_target: str = "moving"
     target_lowpass: float = 0.55  # v_f <- a v_f + (1 - a) v_des
     # False: a reset starts with a standing period (REFERENCE.md §8). True: with a sampled moving command,
     # as the public reference code does; while early episodes are shorter than a standing period (~2 s)
@@ -96,6 +100,9 @@ class CommandConfig(_Validated):
             _range(f"CommandConfig.{n}", getattr(self, n))
         if not 0.0 <= self.standing_prob <= 1.0:
             raise ConfigError(f"CommandConfig.standing_prob: expected a probability, got {self.standing_prob}")
+        if self.correction_target not in ("moving", "end"):
+            raise ConfigError(f"CommandConfig.correction_target: expected 'moving' or 'end', got "
+                              f"{self.correction_target!r}")
         if self.gait_period <= 0 or self.duration_range[1] < self.gait_period / 2:
             raise ConfigError("CommandConfig.duration_range: must allow at least one gait period")
 

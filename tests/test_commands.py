@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from p2p_mjx import commands, gait
-from p2p_mjx.config import CommandConfig
+from p2p_mjx.config import CommandConfig, ConfigError
 
 CFG = CommandConfig()
 DT = 0.01
@@ -187,6 +187,32 @@ def test_processed_targets_hand_case():
     assert w_des == pytest.approx(0.6 / 1.8 + (1.874130 - 1.0), abs=1e-5)  # 1.207463, inside +-2
     assert w_f == pytest.approx(0.55 * 0.1 + 0.45 * 1.207463, abs=1e-5)  # 0.598358
     assert not standing
+
+
+def test_processed_targets_correct_toward_the_end_target_in_the_papers_form():
+    # the hand case above with CommandConfig.correction_target = "end" (the paper's eq. 9-10)
+    cfg = dataclasses.replace(CFG, correction_target="end")
+    out = commands.processed_targets(jnp.array([1.0, 0.5, 0.6]), jnp.float32(1.8), jnp.float32(0.5),
+                                     jnp.array([1.0, 2.0]), jnp.float32(np.pi / 2), jnp.array([1.0, 1.5]),
+                                     jnp.float32(1.0), jnp.array([0.2, -0.1]), jnp.float32(0.1), cfg, DT, jnp)
+    p_hat, p_end, th_hat, th_end, v_des, w_des, v_f, w_f, standing = (np.asarray(x) for x in out)
+    np.testing.assert_allclose(p_hat, [0.747222, 2.505556], atol=1e-5)  # the targets themselves unchanged
+    # p_end - p = (-0.5, 1.5) -> clip 0.4 on both; + d_w / T0 = (-0.277778, 0.555556)
+    np.testing.assert_allclose(v_des, [-0.677778, 0.955556], atol=1e-5)
+    # th_end - yaw = pi/2 + 0.6 - 1 = 1.170796; + 0.6 / 1.8 = 1.504130, inside +-2
+    assert w_des == pytest.approx(1.504130, abs=1e-5)
+    assert w_f == pytest.approx(0.55 * 0.1 + 0.45 * 1.504130, abs=1e-5)
+    # and zero while standing, as in the reference form
+    out = commands.processed_targets(jnp.zeros(3), jnp.float32(1.8), jnp.float32(0.0), jnp.array([1.0, 2.0]),
+                                     jnp.float32(0.3), jnp.array([3.0, -1.0]), jnp.float32(-0.5), jnp.zeros(2),
+                                     jnp.float32(0.0), cfg, DT, jnp)
+    np.testing.assert_allclose(np.asarray(out[4]), 0.0)
+    assert float(out[5]) == 0.0
+
+
+def test_correction_target_names_the_field_on_a_bad_value():
+    with pytest.raises(ConfigError, match="CommandConfig.correction_target: expected 'moving' or 'end'"):
+        CommandConfig(correction_target="final")
 
 
 def test_processed_targets_yaw_rate_clip():
