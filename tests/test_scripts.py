@@ -240,3 +240,42 @@ def test_command_gain_probe_summary():
     for bad in ("bogus=1", "position", "position=x"):
         with pytest.raises(ValueError, match="--rescore"):
             cg.parse_rescore(bad, base)
+
+
+def _packed_run(path, top="hold", updates=(1234,), config=True):
+    """A gzip tar shaped like gpu_job.sh's run.tgz: <top>/config.json, <top>/checkpoints/<update>/state."""
+    import tarfile
+    src = path.parent / f"src_{path.name}"
+    if config:
+        (src / top).mkdir(parents=True)
+        (src / top / "config.json").write_text("{}")
+    for u in updates:
+        (src / top / "checkpoints" / str(u)).mkdir(parents=True)
+        (src / top / "checkpoints" / str(u) / "state").write_bytes(b"\0" * 100)
+    with tarfile.open(path, "w:gz") as t:
+        t.add(src / top, arcname=top)
+    return path
+
+
+def test_keep_checkpoint_commits_the_handed_back_run_in_place_of_the_old_one(tmp_path):
+    dest = tmp_path / "checkpoints"
+    dest.mkdir()
+    (dest / "old_u2646.tgz").write_bytes(b"old")
+    blob = _packed_run(tmp_path / "run.tgz").read_bytes()
+    (tmp_path / "run.tgz.aa").write_bytes(blob[:50])  # split like the hand-back's pieces
+    (tmp_path / "run.tgz.ab").write_bytes(blob[50:])
+    script = str(EXPERIMENTS / "keep_checkpoint.py")
+    r = subprocess.run(["python3", script, str(tmp_path / "run.tgz.aa"), str(tmp_path / "run.tgz.ab"),
+                        "--name", "hold", "--dest", str(dest)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in dest.iterdir()) == ["hold_u1234.tgz"]
+    assert (dest / "hold_u1234.tgz").read_bytes() == blob
+    assert "removed" in r.stdout and "sha256" in r.stdout
+    # bad inputs: one clear line each, nothing written
+    for bad, why in ((_packed_run(tmp_path / "noconf.tgz", config=False), "config.json missing"),
+                     (_packed_run(tmp_path / "two.tgz", updates=(1, 2)), "expected one checkpoint"),
+                     (tmp_path / "run.tgz.ab", "not a gzip tar archive")):
+        r = subprocess.run(["python3", script, str(bad), "--name", "x", "--dest", str(dest)],
+                           capture_output=True, text=True)
+        assert r.returncode == 1 and why in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    assert sorted(p.name for p in dest.iterdir()) == ["hold_u1234.tgz"]
