@@ -26,8 +26,8 @@ class BadArchive(ValueError):
     pass
 
 
-def inspect(blob: bytes, label: str) -> tuple[str, int]:
-    """(run folder name, its one checkpoint's update) of a packed run, or BadArchive naming `label`."""
+def packed_update(blob: bytes, label: str) -> int:
+    """The update of a packed run's one checkpoint, or BadArchive naming `label`."""
     try:
         with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as t:
             names = t.getnames()
@@ -42,14 +42,14 @@ def inspect(blob: bytes, label: str) -> tuple[str, int]:
     updates = {n.split("/")[2] for n in names if n.startswith(f"{top}/checkpoints/") and n.count("/") >= 2}
     if len(updates) != 1 or not next(iter(updates)).isdigit():
         raise BadArchive(f"{label}: expected one checkpoint {top}/checkpoints/<update>/, found {sorted(updates)}")
-    return top, int(updates.pop())
+    return int(updates.pop())
 
 
 def keep(pieces, name: str, dest: pathlib.Path = DEST, replace: bool = True) -> pathlib.Path:
     if not name or "/" in name or name.startswith("."):
         raise BadArchive(f"--name {name!r}: expected a plain file-name stem")
     blob = b"".join(pathlib.Path(p).read_bytes() for p in pieces)
-    _, update = inspect(blob, " + ".join(str(p) for p in pieces))
+    update = packed_update(blob, " + ".join(str(p) for p in pieces))
     dest.mkdir(parents=True, exist_ok=True)
     out = dest / f"{name}_u{update}.tgz"
     tmp = out.with_suffix(".tgz.part")
