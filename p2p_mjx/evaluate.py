@@ -179,6 +179,22 @@ def get_rollout(env_cfg: EnvConfig, batch: int, pol: NumpyPolicy, script_len: in
     return _ROLLOUTS[key]
 
 
+def sim_seed(k_sim) -> int:
+    """The rollout seed a protocol derives from its key (simulate's `seed`)."""
+    return int(jax.random.randint(k_sim, (), 0, 2**30))
+
+
+def single_keys(seed: int):
+    """(k_xi, k_sim) of the single point-to-point protocol: its displacements, then its rollout."""
+    return jax.random.split(jax.random.PRNGKey(seed))
+
+
+def robot_keys(seed: int, n: int) -> np.ndarray:
+    """The reset key of each of simulate's n robots: robot i is `env.reset(robot_keys(seed, n)[i])`,
+    so its randomized parameters can be recomputed after the fact (experiments/falls_by_friction.py)."""
+    return np.asarray(jax.random.split(jax.random.PRNGKey(seed), n))
+
+
 def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, stand_s: float = 0.9,
              tail_s: float = 1.0, batch: int = 4096, mu=None, payload=None, gain=None, push=None,
              push_step=None, progress: bool | None = None) -> dict:
@@ -205,7 +221,7 @@ def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, st
     moving = np.linalg.norm(xis, axis=-1) >= env_cfg.commands.standing_threshold
     last = np.where(moving.any(1), K - 1 - np.argmax(moving[:, ::-1], axis=1), -1)
     n_steps = int(sched[np.arange(n), np.minimum(last + 2, K)].max() + (steps_of(tail_s, r.dt) if tail_s > 0 else 0))
-    keys = np.asarray(jax.random.split(jax.random.PRNGKey(seed), n))
+    keys = robot_keys(seed, n)
     pp = policy_params(pol)
     from tqdm.auto import tqdm
     bar = tqdm(total=math.ceil(n / B) * math.ceil(n_steps / CHUNK), unit="chunk", dynamic_ncols=True,
@@ -346,13 +362,12 @@ def single(pol: NumpyPolicy, env_cfg: EnvConfig, n_per_group: int = 1000, durati
     ranges (velocity range x T_c), then stand; errors `settle_s` after the period end.
     Returns (metrics, sim, scores)."""
     pol = _as_numpy_policy(pol)
-    key = jax.random.PRNGKey(seed)
-    k_xi, k_sim = jax.random.split(key)
+    k_xi, k_sim = single_keys(seed)
     Ts = np.repeat(np.asarray(durations, np.float32), n_per_group)
     xi = np.asarray(jnp.concatenate([sample_displacements(k, n_per_group, T, env_cfg)
                                      for k, T in zip(jax.random.split(k_xi, len(durations)), durations)]))
     xis, Tsc = _script(xi[:, None], Ts[:, None], env_cfg.commands, settle_s)
-    sim = simulate(pol, env_cfg, xis, Tsc, seed=int(jax.random.randint(k_sim, (), 0, 2**30)), stand_s=stand_s,
+    sim = simulate(pol, env_cfg, xis, Tsc, seed=sim_seed(k_sim), stand_s=stand_s,
                    tail_s=0.0, batch=batch)
     sc = score_commands(sim, settle_s, env_cfg.commands)
     pos = np.linalg.norm(sc["err_rest"][:, 0, :2], axis=-1)
@@ -387,7 +402,7 @@ def continuous(pol: NumpyPolicy, env_cfg: EnvConfig, n: int = 1000, n_cmds: int 
     Ts = np.asarray(durations, np.float32)[np.asarray(jax.random.randint(k_T, (n, n_cmds), 0, len(durations)))]
     xi = np.asarray(sample_displacements(k_xi, n * n_cmds, Ts.reshape(-1), env_cfg)).reshape(n, n_cmds, 3)
     xis, Tsc = _script(xi, Ts, env_cfg.commands, settle_s)
-    sim = simulate(pol, env_cfg, xis, Tsc, seed=int(jax.random.randint(k_sim, (), 0, 2**30)), stand_s=stand_s,
+    sim = simulate(pol, env_cfg, xis, Tsc, seed=sim_seed(k_sim), stand_s=stand_s,
                    tail_s=0.0, batch=batch)
     sc = score_commands(sim, settle_s, env_cfg.commands)
     res = {"protocol": "continuous", "n": n, "n_cmds": n_cmds, "durations": list(map(float, durations)),
@@ -449,7 +464,7 @@ def robustness(pol: NumpyPolicy, env_cfg: EnvConfig, n: int = 200, sweeps: dict 
             gain[g] = v
         else:
             raise ValueError(f"robustness: unknown sweep {name!r} (expected {', '.join(SWEEPS)})")
-    sim = simulate(pol, env_cfg, xis, Ts, seed=int(jax.random.randint(k_sim, (), 0, 2**30)), stand_s=stand_s,
+    sim = simulate(pol, env_cfg, xis, Ts, seed=sim_seed(k_sim), stand_s=stand_s,
                    tail_s=0.0, batch=batch, mu=mu, payload=payload, gain=gain, push=push, push_step=push_step)
     sc = score_commands(sim, settle_s, env_cfg.commands)
     pos = np.linalg.norm(sc["err_rest"][:, 0, :2], axis=-1)

@@ -279,3 +279,23 @@ def test_keep_checkpoint_commits_the_handed_back_run_in_place_of_the_old_one(tmp
                            capture_output=True, text=True)
         assert r.returncode == 1 and why in r.stderr and r.stderr.count("\n") == 1, r.stderr
     assert sorted(p.name for p in dest.iterdir()) == ["hold_u1234.tgz"]
+
+
+def test_falls_by_friction_bands():
+    """Six robots at frictions 0.12, 0.15, 0.25, 0.3, 1.0, 3.0 in bands [0.1, 0.2), [0.2, 0.5), [0.5, 3]:
+    the first and the fifth fell; the standing ones' errors are averaged per band (0.3 lands in the
+    middle band, 3.0 in the closed last one); an evaluation without per-robot lists is refused by name."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("falls_by_friction", EXPERIMENTS / "falls_by_friction.py")
+    fb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fb)
+    res = {"groups": {"0.9": {"fell": [1, 0, 0], "pos_err": [0.5, 0.2, 0.1]},
+                      "1.8": {"fell": [0, 1, 0], "pos_err": [0.3, 0.9, 0.4]}}}
+    fell, pos = fb.per_robot(res, "m.json")
+    assert fell.tolist() == [True, False, False, False, True, False]
+    mu = np.array([0.12, 0.15, 0.25, 0.3, 1.0, 3.0])
+    rows = fb.band_table(mu, fell, pos, [0.1, 0.2, 0.5, 3.0])
+    assert [r[:4] for r in rows] == [(0.1, 0.2, 2, 1), (0.2, 0.5, 2, 0), (0.5, 3.0, 2, 1)]
+    assert [r[4] for r in rows] == pytest.approx([0.2, 0.2, 0.4])  # (0.1 + 0.3) / 2 in the middle band
+    with pytest.raises(ValueError, match="m.json: no per-robot lists"):
+        fb.per_robot({"groups": {"0.9": {"pos_err_mean": 0.1}}}, "m.json")

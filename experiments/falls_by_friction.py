@@ -1,0 +1,100 @@
+"""Falls and position errors of single point-to-point evaluations, by each robot's ground friction.
+
+    python experiments/falls_by_friction.py RUN METRICS.json [METRICS.json ...] [--edges 0.1 0.3 1 3]
+
+METRICS are `metrics.json` files with per-robot lists (`sweep.evaluate_export` written by
+`evaluate.write`), all of one seed and size. RUN is a run directory whose env config the evaluations
+drew their robots from (its randomization ranges). Robot i of the protocol resets with
+`evaluate.robot_keys(evaluate.sim_seed(k_sim), n)[i]`, the keys `evaluate.simulate` uses, so its ground
+friction is recomputed here from the seed alone: the rollout is not run again.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+
+def robot_friction(env_cfg, seed: int, n: int) -> np.ndarray:
+    """Ground friction of each of the single protocol's n robots (groups in order, as `evaluate.single`)."""
+    import jax
+
+    from p2p_mjx import evaluate
+    from p2p_mjx.env import P2PEnv
+
+    _, k_sim = evaluate.single_keys(seed)
+    keys = evaluate.robot_keys(evaluate.sim_seed(k_sim), n)
+    env = P2PEnv(env_cfg)
+    return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).params.ground_friction))(keys))
+
+
+def per_robot(res: dict, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """(fell, pos_err) over all groups in order; ValueError naming `label` without per-robot lists."""
+    try:
+        groups = [res["groups"][k] for k in res["groups"]]
+        fell = np.concatenate([np.asarray(g["fell"], bool) for g in groups])
+        pos = np.concatenate([np.asarray(g["pos_err"], float) for g in groups])
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{label}: no per-robot lists ({e}); expected the metrics.json of "
+                         "sweep.evaluate_export written by evaluate.write") from None
+    return fell, pos
+
+
+def band_table(mu: np.ndarray, fell: np.ndarray, pos: np.ndarray, edges) -> list[tuple]:
+    """Per friction band [lo, hi) (the last one closed): (lo, hi, robots, falls, mean position error
+    of the robots that stood, NaN if none did)."""
+    rows = []
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        inside = (mu >= lo) & ((mu <= hi) if i == len(edges) - 2 else (mu < hi))
+        ok = inside & ~fell
+        rows.append((lo, hi, int(inside.sum()), int((inside & fell).sum()),
+                     float(pos[ok].mean()) if ok.any() else float("nan")))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    ap.add_argument("run", help="run directory (config.json) whose env config the evaluations used")
+    ap.add_argument("metrics", nargs="+", help="metrics.json files with per-robot lists")
+    ap.add_argument("--edges", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 1.0, 3.0],
+                    help="friction band edges (default 0.1 0.2 0.3 0.5 1 3)")
+    args = ap.parse_args(argv)
+    if len(args.edges) < 2 or any(b <= a for a, b in zip(args.edges, args.edges[1:])):
+        print(f"--edges {args.edges}: expected at least two increasing values", file=sys.stderr)
+        return 2
+    evals = {}
+    for p in args.metrics:
+        try:
+            evals[p] = json.loads(pathlib.Path(p).read_text())
+            evals[p] = (evals[p], *per_robot(evals[p], p))
+        except (OSError, json.JSONDecodeError, ValueError) as e:
+            print(f"{p}: {e}", file=sys.stderr)
+            return 2
+    sizes = {(r["seed"], r["n_per_group"], tuple(r["durations"])) for r, _, _ in evals.values()}
+    if len(sizes) != 1:
+        print(f"the files differ in (seed, n_per_group, durations): {sorted(sizes)}", file=sys.stderr)
+        return 2
+    from p2p_mjx.checkpoint import load_config
+    try:
+        env_cfg = load_config(args.run)[0]
+    except Exception as e:  # noqa: BLE001 - any unreadable run is one clear line
+        print(f"{args.run}: cannot read its config ({e})", file=sys.stderr)
+        return 2
+    (seed, n_per_group, durations), = sizes
+    mu = robot_friction(env_cfg, seed, n_per_group * len(durations))
+    for p, (_, fell, pos) in evals.items():
+        if len(fell) != len(mu):
+            print(f"{p}: {len(fell)} robots, expected {len(mu)}", file=sys.stderr)
+            return 2
+        print(p)
+        print("  friction band | robots | falls | mean position error of those standing (m)")
+        for lo, hi, n, f, e in band_table(mu, fell, pos, args.edges):
+            print(f"  [{lo:g}, {hi:g}{']' if hi == args.edges[-1] else ')'} | {n} | {f} | {e:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
