@@ -6,7 +6,8 @@ METRICS are `metrics.json` files with per-robot lists (`sweep.evaluate_export` w
 `evaluate.write`), all of one seed and size. RUN is a run directory whose env config the evaluations
 drew their robots from (its randomization ranges). Robot i of the protocol resets with
 `evaluate.robot_keys(evaluate.sim_seed(k_sim), n)[i]`, the keys `evaluate.simulate` uses, so its ground
-friction is recomputed here from the seed alone: the rollout is not run again.
+friction is recomputed here from the seed alone: the rollout is not run again. (Under
+`RandomizationConfig.friction_per_foot` that is the two feet's mean.)
 """
 from __future__ import annotations
 

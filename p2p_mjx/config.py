@@ -134,6 +134,9 @@ class RandomizationConfig(_Validated):
     link_mass_scale: tuple[float, float] = (1.0, 1.0)
     joint_friction_scale: tuple[float, float] = (0.1, 2.0)
     ground_friction: tuple[float, float] = (0.1, 3.0)
+    # True: each foot draws its own ground friction, as the reference code draws one per collision
+    # shape; False: one value per robot for both feet (REFERENCE.md §8's table)
+    friction_per_foot: bool = False
     base_com_offset: float = 0.025  # each axis U[-x, x] m
     pd_delay_max: int = 20  # physics steps, U{0..max}
     foot_force: float = 1.5  # U(-x, x) N per axis on each foot, every physics step

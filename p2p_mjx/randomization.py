@@ -54,9 +54,17 @@ def sample(key, mx, cfg: RandomizationConfig, base_body: int, foot_geoms, floor_
     com = jax.random.uniform(k[2], (3,), minval=-cfg.base_com_offset, maxval=cfg.base_com_offset)
     ipos = mx.body_ipos.at[base_body].add(com)
     fl = mx.dof_frictionloss.at[6:].multiply(_u(k[3], (njoints,), cfg.joint_friction_scale))
-    mu = _u(k[4], (), cfg.ground_friction)
-    # MuJoCo combines two geoms' friction by max: set floor and feet alike so `mu` is what acts
-    gf = mx.geom_friction.at[jnp.asarray(foot_geoms), 0].set(mu).at[floor_geom, 0].set(mu)
+    feet = jnp.asarray(foot_geoms)
+    if cfg.friction_per_foot:
+        mu_feet = _u(k[4], feet.shape, cfg.ground_friction)
+        # MuJoCo combines two geoms' friction by max: a floor at the range's low end lets each foot's
+        # own value act; the critic's one friction value is the feet's mean
+        gf = mx.geom_friction.at[feet, 0].set(mu_feet).at[floor_geom, 0].set(cfg.ground_friction[0])
+        mu = mu_feet.mean()
+    else:
+        mu = _u(k[4], (), cfg.ground_friction)
+        # MuJoCo combines two geoms' friction by max: set floor and feet alike so `mu` is what acts
+        gf = mx.geom_friction.at[feet, 0].set(mu).at[floor_geom, 0].set(mu)
     return RobotParams(
         kp_scale=_u(k[5], (njoints,), cfg.kp_scale), kd_scale=_u(k[6], (njoints,), cfg.kd_scale),
         pd_delay=jax.random.randint(k[7], (), 0, cfg.pd_delay_max + 1),

@@ -101,3 +101,38 @@ def test_deterministic_when_off(env_det):
     for path, x in jax.tree_util.tree_flatten_with_path(s1.params)[0]:
         x = np.asarray(x)
         np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape), err_msg=jax.tree_util.keystr(path))
+
+
+def test_friction_per_foot_draws_each_foot_its_own():
+    """RandomizationConfig.friction_per_foot: each foot geom its own U[0.1, 3.0] value, the floor the
+    range's low end, so MuJoCo's max-combination gives each foot-floor contact that foot's value (read
+    back from a CPU MuJoCo contact); the critic's one value is the feet's mean."""
+    import mujoco
+    from mujoco import mjx
+    m, spec = load_model(), robot_spec()
+    mx = mjx.put_model(m)
+    cfg = RandomizationConfig(friction_per_foot=True)
+    f = jax.jit(jax.vmap(lambda k: randomization.sample(k, mx, cfg, spec.base_body_id, spec.foot_geom_ids,
+                                                       spec.floor_geom_id)))
+    p = f(jax.random.split(jax.random.PRNGKey(0), 64))
+    gf = np.asarray(p.geom_friction)[:, :, 0]
+    left, right = gf[:, spec.foot_geom_ids[0]], gf[:, spec.foot_geom_ids[1]]
+    for mu in (left, right):
+        assert np.all((mu >= 0.1) & (mu <= 3.0)) and len(np.unique(mu)) == 64
+    assert np.all(left != right)
+    np.testing.assert_allclose(gf[:, spec.floor_geom_id], 0.1)
+    np.testing.assert_allclose(np.asarray(p.ground_friction), (left + right) / 2, rtol=1e-6)
+    # robot 0 standing 2 cm into the floor: every contact is a foot on the floor, with that foot's friction
+    m.geom_friction[:, 0] = gf[0]
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.default_qpos_full()
+    d.qpos[2] -= 0.02
+    mujoco.mj_forward(m, d)
+    assert d.ncon >= 2
+    want = {int(spec.foot_geom_ids[0]): left[0], int(spec.foot_geom_ids[1]): right[0]}
+    seen = set()
+    for c in d.contact[:d.ncon]:
+        foot = ({int(c.geom1), int(c.geom2)} - {spec.floor_geom_id}).pop()
+        assert c.friction[0] == pytest.approx(want[foot], rel=1e-6)
+        seen.add(foot)
+    assert seen == set(want)
