@@ -69,12 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     evals = {}
     for p in args.metrics:
         try:
-            evals[p] = json.loads(pathlib.Path(p).read_text())
-            evals[p] = (evals[p], *per_robot(evals[p], p))
+            res = json.loads(pathlib.Path(p).read_text())
+            evals[p] = (res, *per_robot(res, p))
         except (OSError, json.JSONDecodeError, ValueError) as e:
             print(f"{p}: {e}", file=sys.stderr)
             return 2
-    sizes = {(r["seed"], r["n_per_group"], tuple(r["durations"])) for r, _, _ in evals.values()}
+    sizes = {(r.get("seed"), r.get("n_per_group"), tuple(r.get("durations", ()))) for r, _, _ in evals.values()}
     if len(sizes) != 1:
         print(f"the files differ in (seed, n_per_group, durations): {sorted(sizes)}", file=sys.stderr)
         return 2
