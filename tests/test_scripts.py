@@ -299,3 +299,43 @@ def test_falls_by_friction_bands():
     assert [r[4] for r in rows] == pytest.approx([0.2, 0.2, 0.4])  # (0.1 + 0.3) / 2 in the middle band
     with pytest.raises(ValueError, match="m.json: no per-robot lists"):
         fb.per_robot({"groups": {"0.9": {"pos_err_mean": 0.1}}}, "m.json")
+
+
+def test_slim_wheels_drops_mjx_test_data_and_keeps_an_installable_wheel(tmp_path):
+    """A mujoco_mjx wheel with a module, a *_test.py and a test_data file: the slim one keeps the module
+    and its RECORD lists exactly what is left, pip installs it, a second pass changes nothing, and a
+    broken wheel is named in a one-line error."""
+    import sys
+    import zipfile
+    folder = tmp_path / "whl"
+    folder.mkdir()
+    wheel = folder / "mujoco_mjx-9.9.9-py3-none-any.whl"
+    info = "mujoco_mjx-9.9.9.dist-info"
+    members = {"mujoco/mjx/__init__.py": "X = 1\n", "mujoco/mjx/_src/io_test.py": "pass\n",
+               "mujoco/mjx/test_data/model.xml": "<mujoco/>" * 1000,
+               f"{info}/METADATA": "Metadata-Version: 2.1\nName: mujoco-mjx\nVersion: 9.9.9\n",
+               f"{info}/WHEEL": "Wheel-Version: 1.0\nGenerator: test\nRoot-Is-Purelib: true\nTag: py3-none-any\n"}
+    members[f"{info}/RECORD"] = "".join(f"{n},,\n" for n in [*members, f"{info}/RECORD"])
+    with zipfile.ZipFile(wheel, "w") as z:
+        for n, text in members.items():
+            z.writestr(n, text)
+    script = str(EXPERIMENTS / "slim_wheels.py")
+    r = subprocess.run(["python3", script, str(folder)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    with zipfile.ZipFile(wheel) as z:
+        kept = sorted(z.namelist())
+        record = [ln.split(",")[0] for ln in z.read(f"{info}/RECORD").decode().splitlines()]
+    assert kept == sorted(["mujoco/mjx/__init__.py", f"{info}/METADATA", f"{info}/WHEEL", f"{info}/RECORD"])
+    assert sorted(record) == kept
+    size = wheel.stat().st_size
+    assert subprocess.run(["python3", script, str(folder)], capture_output=True).returncode == 0
+    assert wheel.stat().st_size == size
+    site = tmp_path / "site"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-index", "--no-deps", "--target",
+                        str(site), str(wheel)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (site / "mujoco/mjx/__init__.py").read_text() == "X = 1\n" and not (site / "mujoco/mjx/test_data").exists()
+    wheel.write_bytes(b"not a zip")
+    r = subprocess.run(["python3", script, str(folder)], capture_output=True, text=True)
+    assert r.returncode == 1 and "mujoco_mjx-9.9.9-py3-none-any.whl: not a wheel" in r.stderr
+    assert r.stderr.count("\n") == 1
