@@ -45,14 +45,23 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
     ph = phi + dt / T0
     p_hat = start_xy + d_w * ph
     p_end = start_xy + d_w
-    c = cfg.pos_correction_clip
-    to_end = cfg.correction_target == "end"  # a static choice: no trace-time branch on data
-    v_des = (d_w / T0 + xp.clip((p_end if to_end else p_hat) - xy, -c, c)) * moving
-    a = cfg.target_lowpass
-    v_f_new = a * v_f + (1 - a) * v_des
     th_hat = start_yaw + th0 * ph
     th_end = start_yaw + th0
-    w_des = xp.clip(th0 / T0 + cfg.yaw_correction_gain * ((th_end if to_end else th_hat) - yaw),
+    c = cfg.pos_correction_clip
+    to_end = cfg.correction_target != "moving"  # static choices: no trace-time branch on data
+    pace_xy, pace_yaw = 1.0, 1.0
+    if cfg.correction_target == "end_no_overrun":
+        # the pace term only while the robot is behind the schedule: scaled by the share of the path
+        # (of the turn) still to go over the share of the period still to go, clipped to [0, 1], so an
+        # early arrival is asked to stop at the end target instead of walking on past it at the pace
+        left = xp.maximum(1.0 - ph, 1e-6)
+        path = xp.sum((p_end - xy) * d_w, axis=-1) / xp.maximum(xp.sum(d_w * d_w, axis=-1), 1e-12)
+        turn = (th_end - yaw) * th0 / xp.maximum(th0 * th0, 1e-12)
+        pace_xy, pace_yaw = xp.clip(path / left, 0.0, 1.0), xp.clip(turn / left, 0.0, 1.0)
+    v_des = (pace_xy * d_w / T0 + xp.clip((p_end if to_end else p_hat) - xy, -c, c)) * moving
+    a = cfg.target_lowpass
+    v_f_new = a * v_f + (1 - a) * v_des
+    w_des = xp.clip(pace_yaw * th0 / T0 + cfg.yaw_correction_gain * ((th_end if to_end else th_hat) - yaw),
                     -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
     w_f_new = a * w_f + (1 - a) * w_des
     return p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing

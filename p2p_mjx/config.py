@@ -80,8 +80,10 @@ class CommandConfig(_Validated):
     yaw_correction_gain: float = 1.0
     yaw_rate_clip: float = 2.0
     # Where v_des and w_des correct toward (REFERENCE.md §4): "moving" (the reference code) the moving
-    # point p_hat, th_hat; "end" (the paper's eq. 9-10) the period's end target p_end, th_end. The
-    # clips above apply to both; the paper writes none (bind them large to read it literally).
+    # point p_hat, th_hat; "end" (the paper's eq. 9-10) the period's end target p_end, th_end; not in
+    # either, "end_no_overrun": as "end", with the pace term d_w / T0 (th0 / T0) asked only while the
+    # robot is behind the schedule (docs/METHOD.md). The clips above apply to all three; the paper
+    # writes none (bind them large to read it literally).
     correction_target: str = "moving"
     target_lowpass: float = 0.55  # v_f <- a v_f + (1 - a) v_des
     # False: a reset starts with a standing period (REFERENCE.md §8). True: with a sampled moving command,
@@ -100,9 +102,9 @@ class CommandConfig(_Validated):
             _range(f"CommandConfig.{n}", getattr(self, n))
         if not 0.0 <= self.standing_prob <= 1.0:
             raise ConfigError(f"CommandConfig.standing_prob: expected a probability, got {self.standing_prob}")
-        if self.correction_target not in ("moving", "end"):
-            raise ConfigError(f"CommandConfig.correction_target: expected 'moving' or 'end', got "
-                              f"{self.correction_target!r}")
+        if self.correction_target not in ("moving", "end", "end_no_overrun"):
+            raise ConfigError("CommandConfig.correction_target: expected 'moving', 'end' or 'end_no_overrun', "
+                              f"got {self.correction_target!r}")
         if self.gait_period <= 0 or self.duration_range[1] < self.gait_period / 2:
             raise ConfigError("CommandConfig.duration_range: must allow at least one gait period")
 

@@ -210,8 +210,59 @@ def test_processed_targets_correct_toward_the_end_target_in_the_papers_form():
     assert float(out[5]) == 0.0
 
 
+@pytest.mark.parametrize("xp", [np, jnp], ids=["numpy", "jax"])
+def test_end_no_overrun_asks_the_pace_only_while_behind(xp):
+    """The hand case's move (start (1, 2), yaw pi/2, d_w = (-0.5, 1.0), th0 = 0.6, T0 = 1.8, phi 0.5:
+    0.494444 of the period to go) under "end_no_overrun", in the deploy controller's numpy and in jax."""
+    cfg = dataclasses.replace(CFG, correction_target="end_no_overrun")
+    pace, pace_yaw = np.array([-0.277778, 0.555556]), 0.6 / 1.8
+
+    def run(frac_xy, frac_yaw):  # the robot at this share of the path and of the turn
+        xy = np.array([1.0, 2.0]) + frac_xy * np.array([-0.5, 1.0])
+        out = commands.processed_targets(xp.asarray([1.0, 0.5, 0.6]), xp.float32(1.8), xp.float32(0.5),
+                                         xp.asarray([1.0, 2.0]), xp.float32(np.pi / 2), xp.asarray(xy),
+                                         xp.float32(np.pi / 2 + 0.6 * frac_yaw), xp.zeros(2), xp.float32(0.0),
+                                         cfg, DT, xp)
+        return np.asarray(out[4]), float(out[5])
+
+    # behind (the hand case's robot, 1.4 of the path and 1.95 of the turn to go > 0.494): as "end"
+    v, w = run(-0.4, 1.0 - 1.170796 / 0.6)
+    np.testing.assert_allclose(v, [-0.677778, 0.955556], atol=1e-5)
+    assert w == pytest.approx(1.504130, abs=1e-5)
+    # ahead, at 0.8 of both: 0.2 to go, pace scaled by 0.2 / 0.494444 = 0.404494; p_end - p = (-0.1, 0.2)
+    # and th_end - yaw = 0.12 inside the clips
+    v, w = run(0.8, 0.8)
+    np.testing.assert_allclose(v, 0.404494 * pace + np.array([-0.1, 0.2]), atol=1e-5)  # (-0.212360, 0.424719)
+    assert w == pytest.approx(0.404494 * pace_yaw + 0.12, abs=1e-5)  # 0.254831
+    # arrived early: asked to stand ("end" would ask the pace, (-0.277778, 0.555556) and 0.333333)
+    v, w = run(1.0, 1.0)
+    np.testing.assert_allclose(v, 0.0, atol=1e-5)
+    assert w == pytest.approx(0.0, abs=1e-5)
+    # past the end (1.1): pulled back, p_end - p = (0.05, -0.1), th_end - yaw = -0.06
+    v, w = run(1.1, 1.1)
+    np.testing.assert_allclose(v, [0.05, -0.1], atol=1e-5)
+    assert w == pytest.approx(-0.06, abs=1e-5)
+
+
+def test_end_no_overrun_a_pure_turn_and_a_pure_walk():
+    """No division by a zero displacement or turn: a turn in place asks no velocity beyond the pull
+    to p_end, a straight walk no yaw rate beyond the pull to th_end."""
+    cfg = dataclasses.replace(CFG, correction_target="end_no_overrun")
+    f = jax.jit(lambda xi, xy, yaw: commands.processed_targets(xi, jnp.float32(1.8), jnp.float32(0.5),
+                                                                jnp.zeros(2), jnp.float32(0.0), xy, yaw,
+                                                                jnp.zeros(2), jnp.float32(0.0), cfg, DT, jnp))
+    out = f(jnp.array([0.0, 0.0, 0.6]), jnp.array([0.1, 0.0]), jnp.float32(0.3))  # half the turn done
+    np.testing.assert_allclose(np.asarray(out[4]), [-0.1, 0.0], atol=1e-6)
+    # 0.3 of 0.6 to go over 0.494444 of the period to go: pace factor 1; 0.333333 + 0.3
+    assert float(out[5]) == pytest.approx(0.6 / 1.8 + 0.3, abs=1e-5)
+    out = f(jnp.array([0.9, 0.0, 0.0]), jnp.array([0.45, 0.0]), jnp.float32(0.05))
+    assert float(out[5]) == pytest.approx(-0.05, abs=1e-6)
+    np.testing.assert_allclose(np.asarray(out[4]), [0.9 / 1.8 + 0.4, 0.0], atol=1e-6)  # behind: pace + clip
+
+
 def test_correction_target_names_the_field_on_a_bad_value():
-    with pytest.raises(ConfigError, match="CommandConfig.correction_target: expected 'moving' or 'end'"):
+    with pytest.raises(ConfigError, match="CommandConfig.correction_target: expected 'moving', 'end' or "
+                                          "'end_no_overrun', got 'final'"):
         CommandConfig(correction_target="final")
 
 
