@@ -38,15 +38,19 @@ def slim(wheel: pathlib.Path) -> tuple[int, int]:
         if len(records) != 1:
             raise ValueError(f"{wheel}: expected one *.dist-info/RECORD, found {records}")
         tmp = wheel.with_name(wheel.name + ".part")
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as out:
-            for info in src.infolist():
-                if dropped(info.filename):
-                    continue
-                data = src.read(info)
-                if info.filename == records[0]:  # RECORD lines are "path,hash,size"
-                    lines = data.decode().splitlines(keepends=True)
-                    data = "".join(ln for ln in lines if not dropped(ln.split(",", 1)[0])).encode()
-                out.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED)
+        try:
+            with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as out:
+                for info in src.infolist():
+                    if dropped(info.filename):
+                        continue
+                    data = src.read(info)
+                    if info.filename == records[0]:  # RECORD lines are "path,hash,size"
+                        lines = data.decode().splitlines(keepends=True)
+                        data = "".join(ln for ln in lines if not dropped(ln.split(",", 1)[0])).encode()
+                    out.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED)
+        except (zipfile.BadZipFile, UnicodeDecodeError) as e:  # a damaged member: leave the wheel as it was
+            tmp.unlink(missing_ok=True)
+            raise ValueError(f"{wheel}: cannot be rewritten: {e}") from None
     os.replace(tmp, wheel)
     return before, wheel.stat().st_size
 
