@@ -1,11 +1,14 @@
-"""Drop the test data from the mujoco-mjx wheel that a GPU call carries, so the call fits the device tool.
+"""Drop what no GPU job reads from the mujoco and mujoco-mjx wheels a GPU call carries, so the call fits.
 
 The device tool copies the tracked tree and the carried paths, 64 MiB in all. With the committed
-checkpoint (~13 MB), the shipped policy and `docs/data/`, the tracked tree is ~32 MB, and the wheels
-that `../shared/bench/gpu_wheels.sh` fetches are ~35 MB, 7.3 MB of them mujoco-mjx, 16 MB unpacked of
-which is `mujoco/mjx/test_data/` (meshes and models of its own tests) and `*_test.py`: nothing that
-`import mujoco.mjx` or our code reads. This rewrites each `mujoco_mjx-*.whl` in the folder without
-them (its RECORD listing only what is left; written atomically, in place) and prints the sizes:
+checkpoint (~13 MB), the shipped policy and `docs/data/`, the tracked tree is ~35 MB, and the wheels
+that `../shared/bench/gpu_wheels.sh` fetches are ~35 MB. Two parts of them nothing that `import
+mujoco`, `import mujoco.mjx` or our code reads: in mujoco-mjx (7.3 MB), `mujoco/mjx/test_data/`
+(meshes and models of its own tests) and `*_test.py`; in mujoco (26.7 MB), `mujoco/experimental/`
+(15.8 MB: the Studio viewer and its imgui/implot bindings, imported only by themselves and by an
+explicit `mujoco.experimental` import). This rewrites each `mujoco_mjx-*.whl` and `mujoco-*.whl` in
+the folder without them (its RECORD listing only what is left; written atomically, in place) and
+prints the sizes:
 
     python experiments/slim_wheels.py .whl
 """
@@ -19,8 +22,8 @@ import zipfile
 
 
 def dropped(name: str) -> bool:
-    """A wheel member nothing but mujoco-mjx's own tests reads."""
-    return "/mjx/test_data/" in name or name.endswith("_test.py")
+    """A wheel member nothing but mujoco-mjx's own tests or mujoco's experimental viewer reads."""
+    return "/mjx/test_data/" in name or name.endswith("_test.py") or name.startswith("mujoco/experimental/")
 
 
 def slim(wheel: pathlib.Path) -> tuple[int, int]:
@@ -59,9 +62,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("folder", type=pathlib.Path, help="the wheel folder a GPU call carries (.whl)")
     args = ap.parse_args(argv)
-    wheels = sorted(args.folder.glob("mujoco_mjx-*.whl"))
+    wheels = sorted([*args.folder.glob("mujoco_mjx-*.whl"), *args.folder.glob("mujoco-*.whl")])
     if not wheels:
-        print(f"{args.folder}: no mujoco_mjx-*.whl (fetch them with gpu_wheels.sh first)", file=sys.stderr)
+        print(f"{args.folder}: no mujoco_mjx-*.whl or mujoco-*.whl (fetch them with gpu_wheels.sh first)",
+              file=sys.stderr)
         return 1
     try:
         for w in wheels:

@@ -303,8 +303,8 @@ def test_falls_by_friction_bands():
 
 def test_slim_wheels_drops_mjx_test_data_and_keeps_an_installable_wheel(tmp_path):
     """A mujoco_mjx wheel with a module, a *_test.py and a test_data file: the slim one keeps the module
-    and its RECORD lists exactly what is left, pip installs it, a second pass changes nothing, and a
-    broken wheel is named in a one-line error."""
+    and its RECORD lists exactly what is left, pip installs it, a second pass changes nothing; a mujoco
+    wheel loses mujoco/experimental/ and keeps the rest; a broken wheel is named in a one-line error."""
     import sys
     import zipfile
     folder = tmp_path / "whl"
@@ -335,6 +335,22 @@ def test_slim_wheels_drops_mjx_test_data_and_keeps_an_installable_wheel(tmp_path
                         str(site), str(wheel)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (site / "mujoco/mjx/__init__.py").read_text() == "X = 1\n" and not (site / "mujoco/mjx/test_data").exists()
+    # the mujoco wheel loses its experimental viewer and keeps the rest
+    core = folder / "mujoco-9.9.9-py3-none-any.whl"
+    cinfo = "mujoco-9.9.9.dist-info"
+    cmembers = {"mujoco/__init__.py": "Y = 2\n", "mujoco/experimental/studio/window.py": "Z = 3\n" * 500,
+                "mujoco/rendering/__init__.py": "\n", f"{cinfo}/METADATA": "Metadata-Version: 2.1\nName: mujoco\n"}
+    cmembers[f"{cinfo}/RECORD"] = "".join(f"{n},,\n" for n in [*cmembers, f"{cinfo}/RECORD"])
+    with zipfile.ZipFile(core, "w") as z:
+        for n, text in cmembers.items():
+            z.writestr(n, text)
+    r = subprocess.run(["python3", script, str(folder)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "mujoco-9.9.9-py3-none-any.whl: " in r.stdout and wheel.stat().st_size == size
+    with zipfile.ZipFile(core) as z:
+        ckept = sorted(z.namelist())
+        crecord = [ln.split(",")[0] for ln in z.read(f"{cinfo}/RECORD").decode().splitlines()]
+    assert ckept == sorted(n for n in cmembers if "/experimental/" not in n) and sorted(crecord) == ckept
     wheel.write_bytes(b"not a zip")
     r = subprocess.run(["python3", script, str(folder)], capture_output=True, text=True)
     assert r.returncode == 1 and "mujoco_mjx-9.9.9-py3-none-any.whl: not a wheel" in r.stderr
