@@ -139,6 +139,11 @@ class RandomizationConfig(_Validated):
     # True: each foot draws its own ground friction, as the reference code draws one per collision
     # shape; False: one value per robot for both feet (REFERENCE.md §8's table)
     friction_per_foot: bool = False
+    # training only (the evaluation protocols reset it to 0, evaluate.protocol_config): this share of
+    # the friction draws (per robot, or per foot with friction_per_foot) comes from low_friction
+    # instead, more exposure to the slippery floors every evaluated fall was on; 0 = the paper's draw
+    low_friction_fraction: float = 0.0
+    low_friction: tuple[float, float] = (0.1, 0.3)
     base_com_offset: float = 0.025  # each axis U[-x, x] m
     pd_delay_max: int = 20  # physics steps, U{0..max}
     foot_force: float = 1.5  # U(-x, x) N per axis on each foot, every physics step
@@ -147,8 +152,11 @@ class RandomizationConfig(_Validated):
 
     def validate(self):
         for n in ("kp_scale", "kd_scale", "base_mass_add", "link_mass_scale", "joint_friction_scale",
-                  "ground_friction"):
+                  "ground_friction", "low_friction"):
             _range(f"RandomizationConfig.{n}", getattr(self, n))
+        if not 0.0 <= self.low_friction_fraction <= 1.0:
+            raise ConfigError(f"RandomizationConfig.low_friction_fraction: expected a share in [0, 1], "
+                              f"got {self.low_friction_fraction}")
         if self.pd_delay_max < 0:
             raise ConfigError("RandomizationConfig.pd_delay_max: expected >= 0")
 

@@ -167,8 +167,10 @@ _ROLLOUTS: dict = {}
 def protocol_config(env_cfg: EnvConfig) -> EnvConfig:
     """env_cfg with the default episode length: the protocols never auto-reset and read `fell`, not the
     truncation flag (the episode length's only use), so configs that differ only in it (smoke.gin's 2 s
-    episodes) share one compiled rollout."""
-    return dataclasses.replace(env_cfg, episode_length_s=EnvConfig.episode_length_s)
+    episodes) share one compiled rollout. Training-only skews of the randomization are reset too
+    (`low_friction_fraction` to 0): every protocol draws the ground friction from its full range."""
+    rnd = dataclasses.replace(env_cfg.randomization, low_friction_fraction=0.0)
+    return dataclasses.replace(env_cfg, episode_length_s=EnvConfig.episode_length_s, randomization=rnd)
 
 
 def get_rollout(env_cfg: EnvConfig, batch: int, pol: NumpyPolicy, script_len: int = SCRIPT_LEN) -> Rollout:

@@ -136,3 +136,48 @@ def test_friction_per_foot_draws_each_foot_its_own():
         assert c.friction[0] == pytest.approx(want[foot], rel=1e-6)
         seen.add(foot)
     assert seen == set(want)
+
+
+def test_low_friction_fraction_draws_that_share_from_the_low_range_and_evaluation_resets_it():
+    """RandomizationConfig.low_friction_fraction = 0.5: about half the robots get a friction in
+    low_friction = [0.1, 0.3], the rest exactly the paper's draw of the same key (so 0 changes nothing
+    anywhere); per foot, each foot chooses on its own. The evaluation protocols' config sets it to 0."""
+    import dataclasses
+    from mujoco import mjx
+    from p2p_mjx import evaluate
+    from p2p_mjx.config import ConfigError, EnvConfig
+    m, spec = load_model(), robot_spec()
+    mx = mjx.put_model(m)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2000)
+
+    def draw(cfg):
+        f = jax.jit(jax.vmap(lambda k: randomization.sample(k, mx, cfg, spec.base_body_id, spec.foot_geom_ids,
+                                                           spec.floor_geom_id)))
+        return f(keys)
+
+    base, mixed = draw(RandomizationConfig()), draw(RandomizationConfig(low_friction_fraction=0.5))
+    mu0, mu = np.asarray(base.ground_friction), np.asarray(mixed.ground_friction)
+    kept = np.isclose(mu, mu0, rtol=1e-6, atol=0)  # the same draw, up to XLA's rounding per program
+    assert 0.45 < 1 - kept.mean() < 0.55  # binomial(2000, 0.5): 5 standard deviations each side
+    assert np.all((mu[~kept] >= 0.1) & (mu[~kept] <= 0.3))
+    # the paper's draw puts 0.2 / 2.9 = 7 % below 0.3; the mix about 0.5 + 0.5 x 7 %
+    assert np.mean(mu0 < 0.3) < 0.1 and 0.5 < np.mean(mu < 0.3) < 0.6
+    gf = np.asarray(mixed.geom_friction)[:, :, 0]
+    np.testing.assert_allclose(gf[:, spec.floor_geom_id], mu)  # floor and feet still carry mu
+    np.testing.assert_allclose(gf[:, spec.foot_geom_ids[0]], mu)
+    for f in ("kp_scale", "base_mass", "pd_delay", "dof_frictionloss"):  # nothing else moves
+        np.testing.assert_allclose(np.asarray(getattr(mixed, f)), np.asarray(getattr(base, f)), rtol=1e-6, err_msg=f)
+    # per foot: each foot decides on its own, so some robots have exactly one foot from the low range
+    pf0 = np.asarray(draw(RandomizationConfig(friction_per_foot=True)).geom_friction)[:, spec.foot_geom_ids, 0]
+    pf = np.asarray(draw(RandomizationConfig(friction_per_foot=True, low_friction_fraction=0.5))
+                    .geom_friction)[:, spec.foot_geom_ids, 0]
+    swapped = ~np.isclose(pf, pf0, rtol=1e-6, atol=0)
+    assert 0.45 < swapped.mean() < 0.55 and 0.4 < (swapped.sum(1) == 1).mean() < 0.6
+    assert np.all((pf[swapped] >= 0.1) & (pf[swapped] <= 0.3))
+    env_cfg = EnvConfig(randomization=RandomizationConfig(low_friction_fraction=0.5))
+    assert evaluate.protocol_config(env_cfg).randomization == RandomizationConfig()
+    with pytest.raises(ConfigError, match="low_friction_fraction.*1.5"):
+        RandomizationConfig(low_friction_fraction=1.5)
+    with pytest.raises(ConfigError, match="low_friction"):
+        RandomizationConfig(low_friction=(0.3, 0.1))
+    assert dataclasses.replace(env_cfg.randomization, low_friction_fraction=0.0) == RandomizationConfig()
