@@ -2,8 +2,8 @@
 
 The device tool copies the tracked tree and the carried paths, 64 MiB in all. With the committed
 checkpoint (~13 MB), the shipped policy and `docs/data/`, the tracked tree is ~35 MB, and the wheels
-that `../shared/bench/gpu_wheels.sh` fetches are ~35 MB. Two parts of them nothing that `import
-mujoco`, `import mujoco.mjx` or our code reads: in mujoco-mjx (7.3 MB), `mujoco/mjx/test_data/`
+that `../shared/bench/gpu_wheels.sh` fetches are ~35 MB. Two parts of them are never read by `import
+mujoco`, `import mujoco.mjx` or our code: in mujoco-mjx (7.3 MB), `mujoco/mjx/test_data/`
 (meshes and models of its own tests) and `*_test.py`; in mujoco (26.7 MB), `mujoco/experimental/`
 (15.8 MB: the Studio viewer and its imgui/implot bindings, imported only by themselves and by an
 explicit `mujoco.experimental` import). This rewrites each `mujoco_mjx-*.whl` and `mujoco-*.whl` in
