@@ -27,7 +27,7 @@ def dropped(name: str) -> bool:
 
 
 def slim(wheel: pathlib.Path) -> tuple[int, int]:
-    """Rewrite `wheel` without its test members; (bytes before, bytes after). Idempotent."""
+    """Rewrite `wheel` without its `dropped` members; (bytes before, bytes after). Idempotent."""
     before = wheel.stat().st_size
     try:
         src = zipfile.ZipFile(wheel)

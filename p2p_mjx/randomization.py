@@ -33,14 +33,16 @@ def _u(key, shape, lo_hi):
     return jax.random.uniform(key, shape, minval=lo_hi[0], maxval=lo_hi[1])
 
 
-def _low_friction_mix(key, mu, cfg: RandomizationConfig):
-    """mu with each value replaced, with probability cfg.low_friction_fraction, by a U[low_friction]
-    draw; mu itself (the same draw, same keys) when the share is 0."""
+def _friction(key, shape, cfg: RandomizationConfig):
+    """Ground friction draws of `shape`: U[ground_friction], each replaced with probability
+    cfg.low_friction_fraction by a U[low_friction] draw (none when the share is 0: the same keys give
+    the same values as without the option)."""
+    mu = _u(key, shape, cfg.ground_friction)
     if cfg.low_friction_fraction == 0.0:
         return mu
     k_use, k_low = jax.random.split(jax.random.fold_in(key, 1))
-    use = jax.random.uniform(k_use, mu.shape) < cfg.low_friction_fraction
-    return jnp.where(use, _u(k_low, mu.shape, cfg.low_friction), mu)
+    use = jax.random.uniform(k_use, shape) < cfg.low_friction_fraction
+    return jnp.where(use, _u(k_low, shape, cfg.low_friction), mu)
 
 
 def sample(key, mx, cfg: RandomizationConfig, base_body: int, foot_geoms, floor_geom: int,
@@ -66,13 +68,13 @@ def sample(key, mx, cfg: RandomizationConfig, base_body: int, foot_geoms, floor_
     fl = mx.dof_frictionloss.at[6:].multiply(_u(k[3], (njoints,), cfg.joint_friction_scale))
     feet = jnp.asarray(foot_geoms)
     if cfg.friction_per_foot:
-        mu_feet = _low_friction_mix(k[4], _u(k[4], feet.shape, cfg.ground_friction), cfg)
+        mu_feet = _friction(k[4], feet.shape, cfg)
         # MuJoCo combines two geoms' friction by max: a floor at the range's low end lets each foot's
         # own value act; the critic's one friction value is the feet's mean
         gf = mx.geom_friction.at[feet, 0].set(mu_feet).at[floor_geom, 0].set(cfg.ground_friction[0])
         mu = mu_feet.mean()
     else:
-        mu = _low_friction_mix(k[4], _u(k[4], (), cfg.ground_friction), cfg)
+        mu = _friction(k[4], (), cfg)
         # MuJoCo combines two geoms' friction by max: set floor and feet alike so `mu` is what acts
         gf = mx.geom_friction.at[feet, 0].set(mu).at[floor_geom, 0].set(mu)
     return RobotParams(
