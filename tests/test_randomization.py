@@ -174,6 +174,9 @@ def test_low_friction_fraction_draws_that_share_from_the_low_range_and_evaluatio
     swapped = ~np.isclose(pf, pf0, rtol=1e-6, atol=0)
     assert 0.45 < swapped.mean() < 0.55 and 0.4 < (swapped.sum(1) == 1).mean() < 0.6
     assert np.all((pf[swapped] >= 0.1) & (pf[swapped] <= 0.3))
+    # a low range below the full one: the floor goes down with it, so a foot's low draw still acts
+    lower = draw(RandomizationConfig(friction_per_foot=True, low_friction_fraction=0.5, low_friction=(0.05, 0.1)))
+    np.testing.assert_allclose(np.asarray(lower.geom_friction)[:, spec.floor_geom_id, 0], 0.05)
     env_cfg = EnvConfig(randomization=RandomizationConfig(low_friction_fraction=0.5))
     assert evaluate.protocol_config(env_cfg).randomization == RandomizationConfig()
     with pytest.raises(ConfigError, match="low_friction_fraction.*1.5"):
