@@ -1,13 +1,15 @@
 """Falls and position errors of single point-to-point evaluations, by each robot's ground friction.
 
     python experiments/falls_by_friction.py RUN METRICS.json [METRICS.json ...] [--edges 0.1 0.3 1 3]
+        [--friction-per-foot]
 
 METRICS are `metrics.json` files with per-robot lists (`sweep.evaluate_export` written by
 `evaluate.write`), all of one seed and size. RUN is a run directory whose env config the evaluations
 drew their robots from (its randomization ranges). Robot i of the protocol resets with
 `evaluate.robot_keys(evaluate.sim_seed(k_sim), n)[i]`, the keys `evaluate.simulate` uses, so its ground
 friction is recomputed here from the seed alone: the rollout is not run again. (Under
-`RandomizationConfig.friction_per_foot` that is the two feet's mean.)
+`RandomizationConfig.friction_per_foot` that is the two feet's mean; `--friction-per-foot` says the
+evaluations ran with it on RUN's config, and bands the robots by their lower foot's friction.)
 """
 from __future__ import annotations
 
@@ -19,17 +21,22 @@ import sys
 import numpy as np
 
 
-def robot_friction(env_cfg, seed: int, n: int) -> np.ndarray:
-    """Ground friction of each of the single protocol's n robots (groups in order, as `evaluate.single`)."""
+def robot_friction(env_cfg, seed: int, n: int, lowest_foot: bool = False) -> np.ndarray:
+    """Ground friction of each of the single protocol's n robots (groups in order, as `evaluate.single`);
+    lowest_foot: the lower of its two feet's values (under friction_per_foot; else the same value)."""
     import jax
 
     from p2p_mjx import evaluate
     from p2p_mjx.env import P2PEnv
+    from p2p_mjx.robot import robot_spec
 
     _, k_sim = evaluate.single_keys(seed)
     keys = evaluate.robot_keys(evaluate.sim_seed(k_sim), n)
-    env = P2PEnv(env_cfg)
-    return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).params.ground_friction))(keys))
+    env = P2PEnv(evaluate.protocol_config(env_cfg))
+    if not lowest_foot:
+        return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).params.ground_friction))(keys))
+    feet = list(robot_spec().foot_geom_ids)
+    return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).params.geom_friction[feet, 0].min()))(keys))
 
 
 def per_robot(res: dict, label: str) -> tuple[np.ndarray, np.ndarray]:
@@ -62,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("metrics", nargs="+", help="metrics.json files with per-robot lists")
     ap.add_argument("--edges", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 1.0, 3.0],
                     help="friction band edges (default 0.1 0.2 0.3 0.5 1 3)")
+    ap.add_argument("--friction-per-foot", action="store_true",
+                    help="the evaluations ran with RandomizationConfig.friction_per_foot=True on RUN's config: "
+                         "rebuild the robots so and band them by the lower of their two feet's frictions")
     args = ap.parse_args(argv)
     if len(args.edges) < 2 or any(b <= a for a, b in zip(args.edges, args.edges[1:])):
         print(f"--edges {args.edges}: expected at least two increasing values", file=sys.stderr)
@@ -84,8 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - any unreadable run is one clear line
         print(f"{args.run}: cannot read its config ({e})", file=sys.stderr)
         return 2
+    if args.friction_per_foot:
+        import dataclasses
+        env_cfg = dataclasses.replace(env_cfg, randomization=dataclasses.replace(env_cfg.randomization,
+                                                                                 friction_per_foot=True))
     (seed, n_per_group, durations), = sizes
-    mu = robot_friction(env_cfg, seed, n_per_group * len(durations))
+    mu = robot_friction(env_cfg, seed, n_per_group * len(durations), lowest_foot=args.friction_per_foot)
     for p, (_, fell, pos) in evals.items():
         if len(fell) != len(mu):
             print(f"{p}: {len(fell)} robots, expected {len(mu)}", file=sys.stderr)

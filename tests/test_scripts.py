@@ -355,3 +355,45 @@ def test_slim_wheels_drops_mjx_test_data_and_keeps_an_installable_wheel(tmp_path
     r = subprocess.run(["python3", script, str(folder)], capture_output=True, text=True)
     assert r.returncode == 1 and "mujoco_mjx-9.9.9-py3-none-any.whl: not a wheel" in r.stderr
     assert r.stderr.count("\n") == 1
+
+
+def test_falls_by_friction_rebuilds_the_protocols_robots():
+    """robot_friction draws what the protocol drew: a run trained with low_friction_fraction is
+    evaluated on the paper's range, so its robots are those of the default config; with friction per
+    foot, lowest_foot is the lower of each robot's two foot values and the default its feet's mean."""
+    import dataclasses
+    import importlib.util
+    from p2p_mjx.config import EnvConfig, RandomizationConfig
+    spec = importlib.util.spec_from_file_location("falls_by_friction", EXPERIMENTS / "falls_by_friction.py")
+    fb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fb)
+    base = fb.robot_friction(EnvConfig(), 0, 8)
+    low = EnvConfig(randomization=RandomizationConfig(low_friction_fraction=1.0))
+    np.testing.assert_allclose(fb.robot_friction(low, 0, 8), base, rtol=1e-6)
+    per_foot = dataclasses.replace(EnvConfig(), randomization=RandomizationConfig(friction_per_foot=True))
+    lowest, mean = fb.robot_friction(per_foot, 0, 8, lowest_foot=True), fb.robot_friction(per_foot, 0, 8)
+    assert np.all(lowest < mean) and np.all((lowest >= 0.1) & (lowest <= 3.0))
+    assert len(np.unique(lowest)) == 8
+
+
+def test_pair_heldout_pairs_moves_and_refuses_other_scripts(tmp_path):
+    """Two moves: base errors (0.3, 0.4) -> 0.5 m and (0, 0.1) m, other (0, 0.2) and (0, 0.1): the
+    position differences are -0.3 and 0, mean -0.15 (standard error 0.15); a file of other moves is
+    refused by name."""
+    import json
+
+    def gap(errs, names=("a", "b")):
+        cmds = [{"name": n, "dx": 1.0, "dy": 0.0, "dyaw": 0.0, "duration": T,
+                 "cpu": {"x": x, "y": y, "heading": h}} for n, T, (x, y, h) in zip(names, (0.9, 1.8), errs)]
+        return json.dumps({"comparison": {"commands": cmds}})
+    base, other, odd = tmp_path / "b.json", tmp_path / "o.json", tmp_path / "x.json"
+    base.write_text(gap([(0.3, 0.4, 0.1), (0.0, 0.1, -0.2)]))
+    other.write_text(gap([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)]))
+    odd.write_text(gap([(0.0, 0.2, 0.1), (0.0, 0.1, 0.2)], names=("a", "c")))
+    script = str(EXPERIMENTS / "pair_heldout.py")
+    r = subprocess.run(["python3", script, str(base), str(other)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "all 2 moves: position -0.150 (0.150) m, heading +0.050 (0.050) rad" in r.stdout
+    assert "0.9 s, 1 moves: position -0.300 m" in r.stdout and "1.8 s, 1 moves: position +0.000 m" in r.stdout
+    r = subprocess.run(["python3", script, str(base), str(odd)], capture_output=True, text=True)
+    assert r.returncode == 2 and "not the same moves" in r.stderr

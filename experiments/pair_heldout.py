@@ -1,0 +1,65 @@
+"""Per-move paired differences between held-out rollouts of different policies on one command script.
+
+    python experiments/pair_heldout.py BASE/gap_summary.json OTHER/gap_summary.json [MORE ...]
+
+Each file is the `gap.json` (or `gap_summary.json`, the same without trajectories) of `p2p-mjx sim2sim
+--commands SCRIPT --mjx`. Every OTHER is paired against BASE move by move on the CPU rollout's final
+position error (|(x, y)|) and heading error, over the whole script and per duration; the files must
+hold the same moves (name, displacement, duration) in the same order.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+
+def move_errors(gap: dict, label: str) -> tuple[list, np.ndarray, np.ndarray]:
+    """(moves as (name, dx, dy, dyaw, duration), CPU position errors, CPU heading errors)."""
+    try:
+        cmds = gap["comparison"]["commands"]
+        moves = [(c["name"], c["dx"], c["dy"], c["dyaw"], c["duration"]) for c in cmds]
+        pos = np.array([np.hypot(c["cpu"]["x"], c["cpu"]["y"]) for c in cmds])
+        head = np.array([abs(c["cpu"]["heading"]) for c in cmds])
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{label}: not a sim2sim --mjx gap.json ({e})") from None
+    return moves, pos, head
+
+
+def paired(d: np.ndarray) -> tuple[float, float]:
+    """Mean difference and its standard error (NaN with fewer than two pairs)."""
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    ap.add_argument("base", help="gap.json / gap_summary.json every other is paired against")
+    ap.add_argument("others", nargs="+", help="gap.json / gap_summary.json files of the same script")
+    args = ap.parse_args(argv)
+    try:
+        runs = {p: move_errors(json.loads(pathlib.Path(p).read_text()), p) for p in [args.base, *args.others]}
+    except (OSError, json.JSONDecodeError, ValueError) as e:
+        print(e, file=sys.stderr)
+        return 2
+    moves, pos0, head0 = runs[args.base]
+    dur = np.array([m[4] for m in moves])
+    print(f"paired against {args.base} (difference = other - base, CPU rollout; standard error in brackets)")
+    for p in args.others:
+        m, pos, head = runs[p]
+        if m != moves:
+            print(f"{p}: not the same moves as {args.base}", file=sys.stderr)
+            return 2
+        (dp, sp), (dh, sh) = paired(pos - pos0), paired(head - head0)
+        print(f"{p}\n  all {len(m)} moves: position {dp:+.3f} ({sp:.3f}) m, heading {dh:+.3f} ({sh:.3f}) rad")
+        for T in sorted(set(dur)):
+            g = dur == T
+            print(f"  {T:.1f} s, {int(g.sum())} moves: position {paired((pos - pos0)[g])[0]:+.3f} m, "
+                  f"heading {paired((head - head0)[g])[0]:+.3f} rad")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
