@@ -397,3 +397,33 @@ def test_pair_heldout_pairs_moves_and_refuses_other_scripts(tmp_path):
     assert "0.9 s, 1 moves: position -0.300 m" in r.stdout and "1.8 s, 1 moves: position +0.000 m" in r.stdout
     r = subprocess.run(["python3", script, str(base), str(odd)], capture_output=True, text=True)
     assert r.returncode == 2 and "not the same moves" in r.stderr
+
+
+def test_pair_falls_pairs_robots_and_refuses_other_sweeps(tmp_path):
+    """Four robots at friction 0.1 and two at 0.3: base falls (1, 1, 0, 0 | 0, 0), other (1, 0, 0, 0 |
+    1, 0). At 0.1 the differences are (0, -1, 0, 0): -25.0 points, standard error 25.0; at 0.3 (+1, 0):
+    +50.0 (50.0); the default pool (0.1, 0.15, 0.2) holds only the four 0.1 robots. A sweep of other
+    robots is refused by name, and trajectories.npz reads as its fell.npz copy."""
+    mu = np.array([0.1] * 4 + [0.3] * 2, np.float32)
+    idx = np.array([0] * 4 + [1] * 2)
+    base, other, odd = (tmp_path / n for n in ("b", "o", "x"))
+    for d, fell in ((base, [1, 1, 0, 0, 0, 0]), (other, [1, 0, 0, 0, 1, 0])):
+        d.mkdir()
+        score = np.zeros((6, 6), bool)
+        score[:, 0] = fell
+        np.savez(d / "trajectories.npz", score_fell=score, sweep_index=idx, mu=mu)
+    odd.mkdir()
+    np.savez(odd / "fell.npz", fell=np.zeros(6, bool), sweep_index=idx, mu=mu * 2)
+    script = str(EXPERIMENTS / "pair_falls.py")
+    r = subprocess.run(["python3", script, str(base), str(other), "--write-fell"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "friction 0.1: 4 robots, fell 1 against 2, -25.0 (25.0)" in r.stdout
+    assert "friction 0.3: 2 robots, fell 1 against 0, +50.0 (50.0)" in r.stdout
+    assert "pooled 0.1 0.15 0.2: 4 robots, fell 1 against 2, -25.0 (25.0) [-1.0 se]" in r.stdout
+    (other / "trajectories.npz").unlink()  # now read from the fell.npz just written
+    r2 = subprocess.run(["python3", script, str(base), str(other)], capture_output=True, text=True)
+    assert r2.returncode == 0 and r2.stdout == r.stdout
+    r = subprocess.run(["python3", script, str(base), str(odd)], capture_output=True, text=True)
+    assert r.returncode == 2 and "not the same robots" in r.stderr
+    r = subprocess.run(["python3", script, str(tmp_path / "none")], capture_output=True, text=True)
+    assert r.returncode == 2 and "neither fell.npz nor trajectories.npz" in r.stderr
