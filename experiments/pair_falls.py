@@ -1,12 +1,15 @@
 """Per-robot paired fall differences between robustness sweeps of different policies.
 
     python experiments/pair_falls.py BASE_DIR OTHER_DIR [MORE_DIR ...] [--pool 0.1 0.15 0.2]
+    python experiments/pair_falls.py DIR [MORE_DIR ...] --by-move
 
 Each DIR is the `--out` of `p2p-mjx eval robustness` (its `trajectories.npz`) or a folder holding its
-slim copy `fell.npz` (`fell`, `sweep_index`, `mu`; `--write-fell` writes one beside each
-`trajectories.npz`). With the same seed, n and sweep every policy meets the same robots and moves, so
-each OTHER is paired against BASE robot by robot: the fall-rate difference per swept value and pooled
-over the `--pool` values, each with its standard error (of the per-robot differences).
+slim copy `fell.npz` (`fell`, `sweep_index`, `mu`, `xi`: the move; `--write-fell` writes one beside
+each `trajectories.npz`). With the same seed, n and sweep every policy meets the same robots and moves,
+so each OTHER is paired against BASE robot by robot: the fall-rate difference per swept value and
+pooled over the `--pool` values, each with its standard error (of the per-robot differences).
+`--by-move` prints, for each DIR, the fall rate per friction by the move: the thirds of its xy
+distance (cut at BASE's tertiles), forward against backward, and the halves of its |yaw|.
 """
 from __future__ import annotations
 
@@ -20,13 +23,14 @@ import numpy as np
 def load(d: str) -> dict:
     """fell (bool per robot), sweep_index (which swept row), mu (the friction, NaN where not swept)."""
     p = pathlib.Path(d)
-    for name in ("fell.npz", "trajectories.npz"):
+    for name in ("trajectories.npz", "fell.npz"):
         f = p / name
         if f.is_file():
             a = np.load(f)
             try:
                 fell = a["fell"] if name == "fell.npz" else a["score_fell"][:, 0]
-                return {"fell": fell.astype(bool), "sweep_index": a["sweep_index"], "mu": a["mu"]}
+                xi = a["xi"] if name == "fell.npz" else a["xis"][:, 0]
+                return {"fell": fell.astype(bool), "sweep_index": a["sweep_index"], "mu": a["mu"], "xi": xi}
             except KeyError as e:
                 raise ValueError(f"{f}: no {e} (expected p2p-mjx eval robustness output)") from None
     raise ValueError(f"{d}: neither fell.npz nor trajectories.npz (expected a p2p-mjx eval robustness --out)")
@@ -37,12 +41,37 @@ def paired(d: np.ndarray) -> tuple[float, float]:
     return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
 
 
+def by_move(runs: dict, base: str, values: np.ndarray) -> None:
+    """Fall rate per friction value: by the move's xy-distance thirds (tertiles of BASE's moves at that
+    value), forward (dx >= 0) against backward, and |yaw| below / above its median."""
+    xi = runs[base]["xi"]
+    dist, yaw = np.hypot(xi[:, 0], xi[:, 1]), np.abs(xi[:, 2])
+    for d, r in runs.items():
+        if not np.array_equal(r["xi"], xi):
+            print(f"{d}: not the same moves as {base}; skipped", file=sys.stderr)
+            continue
+        print(f"{d}: fall rate by the move (robots in brackets)")
+        for v in sorted(set(values[np.isfinite(values)])):
+            g = values == v
+            cut = np.quantile(dist[g], [1 / 3, 2 / 3])
+            third = np.digitize(dist, cut)
+            half = yaw > np.median(yaw[g])
+            cells = [(f"xy {lab}", g & (third == k)) for k, lab in
+                     enumerate((f"< {cut[0]:.2f} m", f"{cut[0]:.2f}-{cut[1]:.2f} m", f">= {cut[1]:.2f} m"))]
+            cells += [("forward", g & (xi[:, 0] >= 0)), ("backward", g & (xi[:, 0] < 0)),
+                      ("|yaw| low", g & ~half), ("|yaw| high", g & half)]
+            print(f"  friction {v:g}: " + ", ".join(f"{lab} {r['fell'][m].mean():.2f} ({int(m.sum())})"
+                                                for lab, m in cells if m.any()))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("base", help="robustness --out (or fell.npz folder) every other is paired against")
     ap.add_argument("others", nargs="*", help="robustness --out folders of the same sweep and seed")
     ap.add_argument("--pool", type=float, nargs="+", default=[0.1, 0.15, 0.2],
                     help="friction values pooled into one difference (default 0.1 0.15 0.2)")
+    ap.add_argument("--by-move", action="store_true",
+                    help="fall rate per friction by the move's distance, direction and turn, per DIR")
     ap.add_argument("--write-fell", action="store_true",
                     help="write DIR/fell.npz (a few kB) beside each DIR/trajectories.npz")
     args = ap.parse_args(argv)
@@ -58,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     b = runs[args.base]
     values = np.round(b["mu"].astype(np.float64), 6)  # float32 on disk: 0.15 is not 0.15
     pool = np.isin(values, np.round(args.pool, 6))
+    if args.by_move:
+        by_move(runs, args.base, values)
     if args.others:
         print(f"paired against {args.base} (difference = other - base, fall rate in percentage points;"
               " standard error in brackets)")

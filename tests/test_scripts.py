@@ -403,17 +403,22 @@ def test_pair_falls_pairs_robots_and_refuses_other_sweeps(tmp_path):
     """Four robots at friction 0.1 and two at 0.3: base falls (1, 1, 0, 0 | 0, 0), other (1, 0, 0, 0 |
     1, 0). At 0.1 the differences are (0, -1, 0, 0): -25.0 points, standard error 25.0; at 0.3 (+1, 0):
     +50.0 (50.0); the default pool (0.1, 0.15, 0.2) holds only the four 0.1 robots. A sweep of other
-    robots is refused by name, and trajectories.npz reads as its fell.npz copy."""
+    robots is refused by name, and trajectories.npz reads as its fell.npz copy. --by-move: the 0.1
+    moves are 0.5, 1.0 (backward), 1.5 and 2.0 m with |yaw| 0.1-0.4, so the distance tertiles cut at
+    1.0 and 1.5 m and base's falls sort into thirds (1 | 1 | 0, 0), forward 1 of 3, yaw halves (1, 1 |
+    0, 0)."""
     mu = np.array([0.1] * 4 + [0.3] * 2, np.float32)
     idx = np.array([0] * 4 + [1] * 2)
+    xi = np.array([[0.5, 0, 0.1], [-1.0, 0, 0.2], [1.5, 0, 0.3], [2.0, 0, 0.4], [1, 0, 0.1], [1, 0, 0.2]],
+                  np.float32)
     base, other, odd = (tmp_path / n for n in ("b", "o", "x"))
     for d, fell in ((base, [1, 1, 0, 0, 0, 0]), (other, [1, 0, 0, 0, 1, 0])):
         d.mkdir()
         score = np.zeros((6, 6), bool)
         score[:, 0] = fell
-        np.savez(d / "trajectories.npz", score_fell=score, sweep_index=idx, mu=mu)
+        np.savez(d / "trajectories.npz", score_fell=score, sweep_index=idx, mu=mu, xis=xi[:, None])
     odd.mkdir()
-    np.savez(odd / "fell.npz", fell=np.zeros(6, bool), sweep_index=idx, mu=mu * 2)
+    np.savez(odd / "fell.npz", fell=np.zeros(6, bool), sweep_index=idx, mu=mu * 2, xi=xi)
     script = str(EXPERIMENTS / "pair_falls.py")
     r = subprocess.run(["python3", script, str(base), str(other), "--write-fell"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -423,6 +428,10 @@ def test_pair_falls_pairs_robots_and_refuses_other_sweeps(tmp_path):
     (other / "trajectories.npz").unlink()  # now read from the fell.npz just written
     r2 = subprocess.run(["python3", script, str(base), str(other)], capture_output=True, text=True)
     assert r2.returncode == 0 and r2.stdout == r.stdout
+    r = subprocess.run(["python3", script, str(base), "--by-move"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert ("friction 0.1: xy < 1.00 m 1.00 (1), xy 1.00-1.50 m 1.00 (1), xy >= 1.50 m 0.00 (2), "
+            "forward 0.33 (3), backward 1.00 (1), |yaw| low 1.00 (2), |yaw| high 0.00 (2)") in r.stdout
     r = subprocess.run(["python3", script, str(base), str(odd)], capture_output=True, text=True)
     assert r.returncode == 2 and "not the same robots" in r.stderr
     r = subprocess.run(["python3", script, str(tmp_path / "none")], capture_output=True, text=True)
