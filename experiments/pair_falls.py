@@ -21,7 +21,8 @@ import numpy as np
 
 
 def load(d: str) -> dict:
-    """fell (bool per robot), sweep_index (which swept row), mu (the friction, NaN where not swept)."""
+    """fell (bool per robot), sweep_index (which swept row), mu (the friction, NaN where not swept) and
+    xi (the move: dx, dy, dyaw)."""
     p = pathlib.Path(d)
     for name in ("trajectories.npz", "fell.npz"):
         f = p / name
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--by-move", action="store_true",
                     help="fall rate per friction by the move's distance, direction and turn, per DIR")
     ap.add_argument("--write-fell", action="store_true",
-                    help="write DIR/fell.npz (a few kB) beside each DIR/trajectories.npz")
+                    help="write DIR/fell.npz (~12 kB for 1000 robots) beside each DIR/trajectories.npz")
     args = ap.parse_args(argv)
     dirs = [args.base, *args.others]
     try:
