@@ -19,6 +19,8 @@ import sys
 
 import numpy as np
 
+from p2p_mjx.eval_metrics import paired_diff as paired
+
 
 def load(d: str) -> dict:
     """fell (bool per robot), sweep_index (which swept row), mu (the friction, NaN where not swept) and
@@ -35,11 +37,6 @@ def load(d: str) -> dict:
             except KeyError as e:
                 raise ValueError(f"{f}: no {e} (expected p2p-mjx eval robustness output)") from None
     raise ValueError(f"{d}: neither fell.npz nor trajectories.npz (expected a p2p-mjx eval robustness --out)")
-
-
-def paired(d: np.ndarray) -> tuple[float, float]:
-    """Mean difference and its standard error (NaN with fewer than two pairs)."""
-    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
 
 
 def by_move(runs: dict, base: str, values: np.ndarray) -> None:

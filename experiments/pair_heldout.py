@@ -16,6 +16,8 @@ import sys
 
 import numpy as np
 
+from p2p_mjx.eval_metrics import paired_diff as paired
+
 
 def move_errors(gap: dict, label: str) -> tuple[list, np.ndarray, np.ndarray]:
     """(moves as (name, dx, dy, dyaw, duration), CPU position errors, CPU heading errors)."""
@@ -27,11 +29,6 @@ def move_errors(gap: dict, label: str) -> tuple[list, np.ndarray, np.ndarray]:
     except (KeyError, TypeError) as e:
         raise ValueError(f"{label}: not a sim2sim --mjx gap.json ({e})") from None
     return moves, pos, head
-
-
-def paired(d: np.ndarray) -> tuple[float, float]:
-    """Mean difference and its standard error (NaN with fewer than two pairs)."""
-    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,6 +24,7 @@ import numpy as np
 
 from p2p_mjx import ppo
 from p2p_mjx.config import load_gin
+from p2p_mjx.eval_metrics import paired_diff
 from p2p_mjx.train import make_env, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -86,12 +87,12 @@ def main(argv=None) -> list[dict]:
             key = jax.random.PRNGKey(k)
             before = np.asarray(returns(*untrained, key, w))
             after = np.asarray(returns(r.state.params, r.state.normalizer, key, w))
-            d = after - before
+            d_mean, d_se = paired_diff(after - before)
             row = {"seed": seed, "eval_key": k, "updates": r.update, "untrained": float(before.mean()),
                    "kl_first_updates": [float(x["loss/kl_mean"]) for x in r.history[:3]], "log_changes": terms,
                    "untrained_abs_action": {"fitted_normalizer": a_fit, "initial_normalizer": a_init},
                    "trained": float(after.mean()), "ratio": float(after.mean() / before.mean()),
-                   "paired_diff": float(d.mean()), "paired_se": float(d.std(ddof=1) / np.sqrt(len(d)))}
+                   "paired_diff": d_mean, "paired_se": d_se}
             rows.append(row)
             print(f"seed {seed} key {k}: untrained {row['untrained']:.3f} trained {row['trained']:.3f} "
                   f"ratio {row['ratio']:.3f} diff {row['paired_diff']:+.3f} +- {row['paired_se']:.3f} "

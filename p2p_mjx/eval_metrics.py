@@ -121,6 +121,12 @@ def response(xi, err, mask=None) -> dict:
     return out
 
 
+def paired_diff(d) -> tuple[float, float]:
+    """Mean of paired differences and its standard error (sample std / sqrt(n)); NaN se below 2 pairs."""
+    d = np.asarray(d, np.float64)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+
+
 def stats(x, mask=None) -> dict:
     """mean/std/max of finite entries (under mask); None when there are none."""
     x = np.asarray(x, np.float64)

@@ -71,8 +71,8 @@ def sample(key, mx, cfg: RandomizationConfig, base_body: int, foot_geoms, floor_
         mu_feet = _friction(k[4], feet.shape, cfg)
         # MuJoCo combines two geoms' friction by max: a floor at the lowest value a foot can draw lets
         # each foot's own value act; the critic's one friction value is the feet's mean
-        lows = (cfg.ground_friction[0], cfg.low_friction[0]) if cfg.low_friction_fraction else cfg.ground_friction[:1]
-        floor = min(lows)
+        floor = min(cfg.ground_friction[0], cfg.low_friction[0]) if cfg.low_friction_fraction \
+            else cfg.ground_friction[0]
         gf = mx.geom_friction.at[feet, 0].set(mu_feet).at[floor_geom, 0].set(floor)
         mu = mu_feet.mean()
     else:

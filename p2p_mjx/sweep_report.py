@@ -16,6 +16,7 @@ import pathlib
 import numpy as np
 
 from p2p_mjx.errors import UserError
+from p2p_mjx.eval_metrics import paired_diff
 
 # training-time metrics that mean the same under any reward weights (metrics.csv columns)
 TRACKING = (("move_end/position", "period-end position error (m)"),
@@ -119,8 +120,7 @@ def paired_vs_base(evals: dict, base: str) -> dict:
             if n < 2:
                 continue
             dp, dh = ((g[k] - b[k])[stood] for k in ("pos_err", "heading_err"))
-            rows[t] = (n, float(dp.mean()), float(dp.std(ddof=1) / np.sqrt(n)),
-                       float(dh.mean()), float(dh.std(ddof=1) / np.sqrt(n)))
+            rows[t] = (n, *paired_diff(dp), *paired_diff(dh))
         if rows:
             out[name] = rows
     return out

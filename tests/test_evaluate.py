@@ -419,3 +419,11 @@ def test_report_header_names_the_versions():
     md = eval_report.render_report({"versions": v, "protocol": "single"}, {}, lambda p, f: f)
     assert f"- versions: {v}" in md
     assert "- versions" not in eval_report.render_report({"protocol": "single"}, {}, lambda p, f: f)  # older metrics
+
+
+def test_paired_diff_mean_and_standard_error():
+    """Differences (1, 3): mean 2, sample std sqrt(2), standard error sqrt(2)/sqrt(2) = 1; one pair has
+    no standard error."""
+    assert eval_metrics.paired_diff([1.0, 3.0]) == pytest.approx((2.0, 1.0))
+    m, se = eval_metrics.paired_diff([0.5])
+    assert m == 0.5 and math.isnan(se)
