@@ -5,8 +5,10 @@
 Each file is the `metrics.json` that `p2p-mjx sweep-report --evaluate N` (or `sweep.evaluate_sweep`)
 writes per variant, with the per-robot lists (displacement, pos_err, heading_err, fell). Every OTHER is
 paired against BASE, group by group, by `sweep_report.paired_vs_base`: only groups with the same
-commanded displacements (same seed and n), over the robots that stood in both. `sweep-report` pairs
-within one sweep only; this pairs across sweeps, e.g. a variant against an earlier run's row.
+commanded displacements (same seed and n), over the robots that stood in both; then pooled over those
+groups (`sweep_report.paired_pooled`), with the paired difference in falls over every paired robot.
+`sweep-report` pairs within one sweep only; this pairs across sweeps, e.g. a variant against an earlier
+run's row.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import json
 import pathlib
 import sys
 
-from p2p_mjx.sweep_report import paired_vs_base
+from p2p_mjx.sweep_report import paired_pooled, paired_vs_base
 
 
 def _ratio(d: float, se: float) -> float:
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{p}: not JSON ({e}); expected an eval_single metrics.json", file=sys.stderr)
             return 2
     base = argv[0]
-    pairs = paired_vs_base(evals, base)
+    pairs, pooled = paired_vs_base(evals, base), paired_pooled(evals, base)
     print(f"paired against {base} (difference = other - base; standard error in brackets)")
     for name in argv[1:]:
         rows = pairs.get(name)
@@ -52,6 +54,12 @@ def main(argv: list[str] | None = None) -> int:
         for t, (n, dp, sp, dh, sh) in rows.items():
             print(f"  {t} s: {n} robots, position {dp:+.3f} ({sp:.3f}) m [{_ratio(dp, sp):+.1f} se], "
                   f"heading {dh:+.3f} ({sh:.3f}) rad [{_ratio(dh, sh):+.1f} se]")
+        p = pooled[name]
+        (dp, sp), (dh, sh), (df, sf) = p["pos"], p["heading"], p["falls"]
+        k = len(p["groups"])
+        print(f"  pooled over {k} group{'s' * (k != 1)}: {p['n_stood']} robots, position {dp:+.4f} ({sp:.4f}) m "
+              f"[{_ratio(dp, sp):+.1f} se], heading {dh:+.4f} ({sh:.4f}) rad [{_ratio(dh, sh):+.1f} se]; "
+              f"falls {p['fell']} against {p['fell_base']} of {p['n']}, {df:+.0f} ({sf:.1f}) [{_ratio(df, sf):+.1f} se]")
     return 0
 
 

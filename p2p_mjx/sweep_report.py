@@ -96,25 +96,34 @@ def read_evals(sweep: dict) -> dict:
     return out
 
 
+_PER_ROBOT = ("displacement", "pos_err", "heading_err", "fell")
+
+
+def _matched_groups(e: dict, bg: dict):
+    """(duration, other's arrays, base's arrays) for each group of e whose commanded displacements equal
+    base's (same seed and n) and which both carry the per-robot lists."""
+    for t, g in e.get("groups", {}).items():
+        b = bg.get(t)
+        if b is None or any(k not in g or k not in b for k in _PER_ROBOT):
+            continue
+        g, b = ({k: np.asarray(x[k], float) for k in _PER_ROBOT} for x in (g, b))
+        if g["displacement"].shape != b["displacement"].shape or not np.allclose(g["displacement"], b["displacement"]):
+            continue
+        yield t, g, b
+
+
 def paired_vs_base(evals: dict, base: str) -> dict:
     """name -> {duration: (n, pos diff mean, its standard error, heading diff mean, its standard error)}:
     each variant's per-robot errors minus base's, over the robots that stood in both. Only groups whose
     commanded displacements equal base's (same seed and n) are paired; pairing removes the spread
     between commands, which dominates the groups' own std."""
-    keys = ("displacement", "pos_err", "heading_err", "fell")
     out = {}
     bg = evals.get(base, {}).get("groups", {})
     for name, e in evals.items():
         if name == base:
             continue
         rows = {}
-        for t, g in e.get("groups", {}).items():
-            b = bg.get(t)
-            if b is None or any(k not in g or k not in b for k in keys):
-                continue
-            g, b = ({k: np.asarray(x[k], float) for k in keys} for x in (g, b))
-            if g["displacement"].shape != b["displacement"].shape or not np.allclose(g["displacement"], b["displacement"]):
-                continue
+        for t, g, b in _matched_groups(e, bg):
             stood = (g["fell"] == 0) & (b["fell"] == 0)
             n = int(stood.sum())
             if n < 2:
@@ -123,6 +132,34 @@ def paired_vs_base(evals: dict, base: str) -> dict:
             rows[t] = (n, *paired_diff(dp), *paired_diff(dh))
         if rows:
             out[name] = rows
+    return out
+
+
+def paired_pooled(evals: dict, base: str) -> dict:
+    """name -> the paired differences pooled over every group paired with base (as `paired_vs_base`):
+    {"groups", "n_stood", "pos": (mean, se), "heading": (mean, se)} over the robots that stood in both,
+    and {"n", "fell", "fell_base", "falls": (other's falls - base's, its standard error)} over every
+    paired robot, the standard error of a sum of per-robot differences being sample std x sqrt(n)."""
+    out = {}
+    bg = evals.get(base, {}).get("groups", {})
+    for name, e in evals.items():
+        if name == base:
+            continue
+        matched = list(_matched_groups(e, bg))
+        if not matched:
+            continue
+        cat = {k: (np.concatenate([g[k] for _, g, _ in matched]), np.concatenate([b[k] for _, _, b in matched]))
+               for k in ("pos_err", "heading_err", "fell")}
+        fo, fb = cat["fell"]
+        stood = (fo == 0) & (fb == 0)
+        dfell = fo - fb
+        se_falls = float(dfell.std(ddof=1) * np.sqrt(len(dfell))) if len(dfell) > 1 else float("nan")
+        out[name] = {
+            "groups": [t for t, _, _ in matched], "n_stood": int(stood.sum()),
+            "pos": paired_diff((cat["pos_err"][0] - cat["pos_err"][1])[stood]),
+            "heading": paired_diff((cat["heading_err"][0] - cat["heading_err"][1])[stood]),
+            "n": int(len(dfell)), "fell": int(fo.sum()), "fell_base": int(fb.sum()),
+            "falls": (float(dfell.sum()), se_falls)}
     return out
 
 

@@ -175,6 +175,10 @@ def test_pair_evals_script_pairs_two_runs_files(tmp_path, capsys):
     out = capsys.readouterr().out
     # as above: 3 robots stood in both; position -1/6 (0.0333), heading +0.1 (0.0577)
     assert f"{other}\n  0.9 s: 3 robots, position -0.167 (0.033) m [-5.0 se], heading +0.100 (0.058) rad [+1.7 se]" in out
+    # one group pooled: the same 3 robots; falls 0 against 1 of 4, per-robot differences 0, 0, 0, -1
+    # (sample std 0.5, so the sum's standard error 0.5 x sqrt(4) = 1)
+    assert ("  pooled over 1 group: 3 robots, position -0.1667 (0.0333) m [-5.0 se], heading +0.1000 (0.0577) rad"
+            " [+1.7 se]; falls 0 against 1 of 4, -1 (1.0) [-1.0 se]") in out
     assert f"{moved}: nothing paired" in out
     with pytest.raises(SystemExit):  # argparse: at least one file to pair
         pair_evals.main([base])
@@ -183,3 +187,28 @@ def test_pair_evals_script_pairs_two_runs_files(tmp_path, capsys):
     (tmp_path / "bad.json").write_text("{not json")
     assert pair_evals.main([base, str(tmp_path / "bad.json")]) == 2
     assert "bad.json: not JSON" in capsys.readouterr().err
+
+
+def test_paired_pooled_pools_the_matched_groups_and_counts_every_paired_robots_falls():
+    def grp(d, pos, head, fell):
+        return dict(displacement=[[x, 0.0, 0.0] for x in d], pos_err=pos, heading_err=head, fell=fell)
+    evals = {
+        "b": {"groups": {"0.9": grp([0.1, 0.2], [0.2, 0.4], [0.1, 0.1], [0, 0]),
+                         "1.8": grp([0.3, 0.4], [0.5, 0.5], [0.2, 0.2], [0, 1])}},
+        "o": {"groups": {"0.9": grp([0.1, 0.2], [0.1, 0.2], [0.1, 0.3], [0, 0]),
+                         "1.8": grp([0.3, 0.4], [0.2, 0.9], [0.2, 0.0], [1, 0]),
+                         "2.7": grp([0.5, 0.6], [0.1, 0.1], [0.1, 0.1], [0, 0])}},  # base has no 2.7: not paired
+        "x": {"groups": {"0.9": grp([0.9, 0.9], [0.1, 0.1], [0.1, 0.1], [0, 0])}},  # other commands: not paired
+    }
+    p = sweep_report.paired_pooled(evals, "b")
+    assert set(p) == {"o"}
+    o = p["o"]
+    assert o["groups"] == ["0.9", "1.8"] and o["n"] == 4 and o["fell"] == 1 and o["fell_base"] == 1
+    # only the 0.9 robots stood in both: position -0.1, -0.2 (mean -0.15, se 0.0707 / sqrt 2 = 0.05),
+    # heading 0, +0.2 (mean 0.1, se 0.1)
+    assert o["n_stood"] == 2
+    assert o["pos"] == pytest.approx((-0.15, 0.05)) and o["heading"] == pytest.approx((0.1, 0.1))
+    # falls: per-robot differences 0, 0, +1, -1: sum 0, sample std sqrt(2/3), se sqrt(2/3) x sqrt(4)
+    assert o["falls"] == pytest.approx((0.0, (2 / 3) ** 0.5 * 2))
+    # the per-group table skips 1.8 (no robot stood in both) but the pooled falls count it
+    assert set(sweep_report.paired_vs_base(evals, "b")["o"]) == {"0.9"}
