@@ -154,10 +154,11 @@ def paired_pooled(evals: dict, base: str) -> dict:
         stood = (fo == 0) & (fb == 0)
         dfell = fo - fb
         se_falls = float(dfell.std(ddof=1) * np.sqrt(len(dfell))) if len(dfell) > 1 else float("nan")
+        diff = {k: paired_diff((cat[k][0] - cat[k][1])[stood]) if stood.any() else (float("nan"), float("nan"))
+                for k in ("pos_err", "heading_err")}  # no robot stood in both: nothing to average
         out[name] = {
             "groups": [t for t, _, _ in matched], "n_stood": int(stood.sum()),
-            "pos": paired_diff((cat["pos_err"][0] - cat["pos_err"][1])[stood]),
-            "heading": paired_diff((cat["heading_err"][0] - cat["heading_err"][1])[stood]),
+            "pos": diff["pos_err"], "heading": diff["heading_err"],
             "n": int(len(dfell)), "fell": int(fo.sum()), "fell_base": int(fb.sum()),
             "falls": (float(dfell.sum()), se_falls)}
     return out

@@ -212,3 +212,7 @@ def test_paired_pooled_pools_the_matched_groups_and_counts_every_paired_robots_f
     assert o["falls"] == pytest.approx((0.0, (2 / 3) ** 0.5 * 2))
     # the per-group table skips 1.8 (no robot stood in both) but the pooled falls count it
     assert set(sweep_report.paired_vs_base(evals, "b")["o"]) == {"0.9"}
+    # only 1.8 paired and no robot stood in both: no position difference, the falls still counted
+    only = sweep_report.paired_pooled({"b": evals["b"], "o": {"groups": {"1.8": evals["o"]["groups"]["1.8"]}}}, "b")["o"]
+    assert only["n_stood"] == 0 and all(v != v for v in (*only["pos"], *only["heading"]))  # NaN
+    assert only["falls"] == pytest.approx((0.0, 2 ** 0.5 * 2 ** 0.5))  # differences +1, -1: std sqrt 2, x sqrt 2
