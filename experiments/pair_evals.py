@@ -17,12 +17,8 @@ import json
 import pathlib
 import sys
 
+from p2p_mjx.eval_metrics import in_se as _ratio
 from p2p_mjx.sweep_report import paired_pooled, paired_vs_base
-
-
-def _ratio(d: float, se: float) -> float:
-    """d in standard errors (NaN where every pair had the same difference: se = 0)."""
-    return d / se if se > 0 else float("nan")
 
 
 def main(argv: list[str] | None = None) -> int:

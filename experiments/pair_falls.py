@@ -19,6 +19,7 @@ import sys
 
 import numpy as np
 
+from p2p_mjx.eval_metrics import in_se
 from p2p_mjx.eval_metrics import paired_diff as paired
 
 
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             m, se = paired(diff[pool])
             print(f"  pooled {' '.join(f'{v:g}' for v in args.pool)}: {int(pool.sum())} robots, fell "
                   f"{int(r['fell'][pool].sum())} against {int(b['fell'][pool].sum())}, "
-                  f"{100 * m:+.1f} ({100 * se:.1f}) [{m / se if se > 0 else float('nan'):+.1f} se]")
+                  f"{100 * m:+.1f} ({100 * se:.1f}) [{in_se(m, se):+.1f} se]")
     return 0
 
 

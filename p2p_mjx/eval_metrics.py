@@ -127,6 +127,11 @@ def paired_diff(d) -> tuple[float, float]:
     return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
 
 
+def in_se(d: float, se: float) -> float:
+    """d in standard errors (NaN where every pair had the same difference: se = 0)."""
+    return d / se if se > 0 else float("nan")
+
+
 def stats(x, mask=None) -> dict:
     """mean/std/max of finite entries (under mask); None when there are none."""
     x = np.asarray(x, np.float64)

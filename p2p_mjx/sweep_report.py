@@ -153,14 +153,14 @@ def paired_pooled(evals: dict, base: str) -> dict:
         fo, fb = cat["fell"]
         stood = (fo == 0) & (fb == 0)
         dfell = fo - fb
-        se_falls = float(dfell.std(ddof=1) * np.sqrt(len(dfell))) if len(dfell) > 1 else float("nan")
+        m, se = paired_diff(dfell)  # the sum's mean and standard error, each n times the mean's
         diff = {k: paired_diff((cat[k][0] - cat[k][1])[stood]) if stood.any() else (float("nan"), float("nan"))
                 for k in ("pos_err", "heading_err")}  # no robot stood in both: nothing to average
         out[name] = {
             "groups": [t for t, _, _ in matched], "n_stood": int(stood.sum()),
             "pos": diff["pos_err"], "heading": diff["heading_err"],
             "n": int(len(dfell)), "fell": int(fo.sum()), "fell_base": int(fb.sum()),
-            "falls": (float(dfell.sum()), se_falls)}
+            "falls": (m * len(dfell), se * len(dfell))}
     return out
 
 
