@@ -436,3 +436,40 @@ def test_pair_falls_pairs_robots_and_refuses_other_sweeps(tmp_path):
     assert r.returncode == 2 and "not the same robots" in r.stderr
     r = subprocess.run(["python3", script, str(tmp_path / "none")], capture_output=True, text=True)
     assert r.returncode == 2 and "neither fell.npz nor trajectories.npz" in r.stderr
+
+
+def test_curve_blocks_means_and_trend(tmp_path, capsys):
+    """Rows every 10 updates from update 10 (an --init_from run's numbering shifted) in blocks of 300
+    updates (10-300, 310-600, ...): values m + 0.005 at odd u/10 and m - 0.005 at even, block means m =
+    0.20, 0.19, 0.18, 0.19. The row at 320 (a minus) is blank, so block 1's mean is 0.19 + 0.005 / 29;
+    a last row at 1211 opens a fifth block, blank for the position (dropped) but not for `fell`.
+    Trend of the four means at centres 0.15, 0.45, 0.75, 1.05 (thousands of updates), by hand: Sxx =
+    0.45, Sxy = -0.006, slope -0.006 / 0.45 per 1000 updates; residuals 0.004, -0.002, -0.008, 0.006,
+    s^2 = 120e-6 / 2, SE = sqrt(60e-6 / 0.45)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("curve_blocks", EXPERIMENTS / "curve_blocks.py")
+    cb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cb)
+    means = (0.20, 0.19, 0.18, 0.19)
+    rows, u, v = ["update,stop_end/position,fell"], [], []
+    for x in range(10, 1210, 10):
+        val = means[(x - 10) // 300] + (0.005 if (x // 10) % 2 else -0.005)
+        rows.append(f"{x},{'' if x == 320 else val},0.001")
+        u.append(x), v.append(np.nan if x == 320 else val)
+    rows.append("1211,,0.001")
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    s, m = cb.block_means(np.array(u + [1211.0]), np.array(v + [np.nan]), 300)
+    np.testing.assert_allclose(s, [0, 300, 600, 900])
+    np.testing.assert_allclose(m, [0.20, 0.19 + 0.005 / 29, 0.18, 0.19], atol=1e-12)
+    slope, se = cb.trend(s, np.array(means), 300)
+    assert slope == pytest.approx(-0.006 / 0.45, rel=1e-9) and se == pytest.approx((60e-6 / 0.45) ** 0.5, rel=1e-9)
+    assert all(np.isnan(cb.trend(s[:2], np.array(means[:2]), 300)))
+    assert cb.main([str(tmp_path), "--keys", "fell"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[:2] == [f"{tmp_path}: updates 10-1211, blocks of 300", "  fell: 0:0.001 300:0.001 600:0.001 900:0.001 1200:0.001"]
+    words = out[2].split()  # "slope S per 1000 updates (SE E)": 0 and 0 up to rounding
+    assert words[0] == "slope" and abs(float(words[1])) < 1e-15 and abs(float(words[-1].rstrip(")"))) < 1e-15
+    with pytest.raises(SystemExit, match="no column 'nope'"):
+        cb.main([str(tmp_path), "--keys", "nope"])
+    with pytest.raises(ValueError, match="block must be >= 1"):
+        cb.block_means(np.array(u, float), np.array(v), 0)
