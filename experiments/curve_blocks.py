@@ -6,7 +6,8 @@
 For each run (a directory with `metrics.csv`, as `p2p-mjx train` writes it) and each key: the mean
 over consecutive blocks of `--block` updates (counted from the run's first logged update, so an
 `--init_from` run starts at 0), then the least-squares slope per 1000 updates fitted to those block
-means, with its standard error from the scatter of the blocks about the line. Block means rather than
+means, with its standard error from the scatter of the blocks about the line, and the rows' min, median,
+max and share at the min (how often a learning rate sat at its floor). Block means rather than
 single rows, because the logged rows are noisy and correlated from one update to the next; a slope
 within two standard errors of zero is no trend. The last block may be shorter and counts like the others.
 What the trainer logs is the training distribution (randomization, pushes, noise), not a protocol's
@@ -53,6 +54,17 @@ def trend(starts: np.ndarray, means: np.ndarray, block: int) -> tuple[float, flo
     return float(coef[1]), se
 
 
+def row_summary(value: np.ndarray) -> str:
+    """The logged rows themselves: min, median, max and the share of rows at the minimum (within 1e-6
+    of it, relative: e.g. how often a learning rate sat at its floor)."""
+    v = value[np.isfinite(value)]
+    if not v.size:
+        return "    rows: no finite value"
+    lo = v.min()
+    at_min = np.isclose(v, lo, rtol=1e-6, atol=0.0).mean()
+    return f"    rows: min {lo:.4g}, median {np.median(v):.4g}, max {v.max():.4g}; {100 * at_min:.1f} % at the min"
+
+
 def report(run_dir: str, keys, block: int) -> list[str]:
     from p2p_mjx.plotting import read_metrics
     cols = read_metrics(run_dir)
@@ -69,6 +81,7 @@ def report(run_dir: str, keys, block: int) -> list[str]:
         lines.append(f"  {k}: {blocks}")
         lines.append(f"    slope {slope:+.3g} per 1000 updates (SE {se:.2g})" if math.isfinite(slope)
                      else "    slope: fewer than 3 blocks")
+        lines.append(row_summary(np.asarray(cols[k])))
     return lines
 
 

@@ -469,6 +469,11 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
     assert out[:2] == [f"{tmp_path}: updates 10-1211, blocks of 300", "  fell: 0:0.001 300:0.001 600:0.001 900:0.001 1200:0.001"]
     words = out[2].split()  # "slope S per 1000 updates (SE E)": 0 and 0 up to rounding
     assert words[0] == "slope" and abs(float(words[1])) < 1e-15 and abs(float(words[-1].rstrip(")"))) < 1e-15
+    assert out[3] == "    rows: min 0.001, median 0.001, max 0.001; 100.0 % at the min"
+    # the position's 119 finite rows: 0.175 x 15 (block 2's minus rows), 0.185 x 44 (block 2 plus, block 1
+    # minus but the blank one, block 3 minus), 0.195 x 45, 0.205 x 15: the 60th is 0.195; 15 / 119 at the min
+    assert cb.row_summary(np.array(v + [np.nan])) == "    rows: min 0.175, median 0.195, max 0.205; 12.6 % at the min"
+    assert cb.row_summary(np.array([np.nan])) == "    rows: no finite value"
     with pytest.raises(SystemExit, match="no column 'nope'"):
         cb.main([str(tmp_path), "--keys", "nope"])
     with pytest.raises(ValueError, match="block must be >= 1"):
