@@ -6,12 +6,14 @@
 For each run (a directory with `metrics.csv`, as `p2p-mjx train` writes it) and each key: the mean
 over consecutive blocks of `--block` updates (counted from the run's first logged update, so an
 `--init_from` run starts at 0), then the least-squares slope per 1000 updates fitted to those block
-means, with its standard error from the scatter of the blocks about the line, and the rows' min, median,
-max and share at the min (how often a learning rate sat at its floor). Block means rather than
-single rows, because the logged rows are noisy and correlated from one update to the next; a slope
-within two standard errors of zero is no trend. The last block may be shorter and counts like the others.
-What the trainer logs is the training distribution (randomization, pushes, noise), not a protocol's
-error: use it to see whether a run is still moving, and the evaluations to compare runs.
+means at the blocks' nominal centres, with its standard error from the scatter of the blocks about the
+line, and the rows' min, median, max and share at the min (how often a learning rate sat at its floor).
+Block means rather than single rows, because the logged rows are noisy and correlated from one update
+to the next; a slope within two standard errors of zero is no trend. A block holding fewer than half
+the rows of the median block (a run's last few updates, most often) is printed with a `*` and left out
+of the fit, where it would weigh as much as a full one. What the trainer logs is the training
+distribution (randomization, noise, pushes where the config has them), not a protocol's error: use it
+to see whether a run is still moving, and the evaluations to compare runs.
 """
 from __future__ import annotations
 
@@ -24,20 +26,26 @@ import numpy as np
 KEYS = ("stop_end/position", "move_end/position", "stop_end/heading", "fell")
 
 
-def block_means(update: np.ndarray, value: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
-    """(block start updates relative to the first row, mean of the finite values in each block);
-    blocks with no finite value are dropped."""
+def block_means(update: np.ndarray, value: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(block start updates relative to the first row, mean of the finite values in each block, how many
+    finite values each holds); blocks with no finite value are dropped."""
     if block < 1:
         raise ValueError(f"block must be >= 1 update, got {block}")
     rel = update - update.min()
     idx = (rel // block).astype(int)
-    starts, means = [], []
+    starts, means, rows = [], [], []
     for i in np.unique(idx):
         v = value[(idx == i) & np.isfinite(value)]
         if v.size:
             starts.append(i * block)
             means.append(v.mean())
-    return np.asarray(starts, float), np.asarray(means, float)
+            rows.append(v.size)
+    return np.asarray(starts, float), np.asarray(means, float), np.asarray(rows, int)
+
+
+def sparse(rows: np.ndarray) -> np.ndarray:
+    """Blocks with fewer than half the median block's rows (left out of the fit)."""
+    return rows < 0.5 * np.median(rows) if rows.size else np.zeros(0, bool)
 
 
 def trend(starts: np.ndarray, means: np.ndarray, block: int) -> tuple[float, float]:
@@ -75,12 +83,14 @@ def report(run_dir: str, keys, block: int) -> list[str]:
     for k in keys:
         if k not in cols:
             raise SystemExit(f"{run_dir}/metrics.csv: no column {k!r} (have e.g. {', '.join(list(cols)[:6])}, ...)")
-        s, m = block_means(update, np.asarray(cols[k]), block)
-        slope, se = trend(s, m, block)
-        blocks = " ".join(f"{int(a)}:{b:.4g}" for a, b in zip(s, m))
+        s, m, n = block_means(update, np.asarray(cols[k]), block)
+        few = sparse(n)
+        slope, se = trend(s[~few], m[~few], block)
+        blocks = " ".join(f"{int(a)}:{b:.4g}{'*' if f else ''}" for a, b, f in zip(s, m, few))
         lines.append(f"  {k}: {blocks}")
-        lines.append(f"    slope {slope:+.3g} per 1000 updates (SE {se:.2g})" if math.isfinite(slope)
-                     else "    slope: fewer than 3 blocks")
+        fit = f" (* {', '.join(f'{int(a)}: {c} rows' for a, c in zip(s[few], n[few]))}; left out)" if few.any() else ""
+        lines.append((f"    slope {slope:+.3g} per 1000 updates (SE {se:.2g})" if math.isfinite(slope)
+                      else "    slope: fewer than 3 blocks") + fit)
         lines.append(row_summary(np.asarray(cols[k])))
     return lines
 
@@ -93,8 +103,12 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.block < 1:
         p.error(f"--block must be >= 1, got {a.block}")
+    from p2p_mjx.errors import UserError
     for d in a.run_dirs:
-        print("\n".join(report(d, a.keys, a.block)))
+        try:
+            print("\n".join(report(d, a.keys, a.block)))
+        except UserError as e:  # no metrics.csv, or an empty one: one line, no traceback
+            raise SystemExit(str(e)) from None
     return 0
 
 

@@ -442,7 +442,8 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
     """Rows every 10 updates from update 10 (an --init_from run's numbering shifted) in blocks of 300
     updates (10-300, 310-600, ...): values m + 0.005 at odd u/10 and m - 0.005 at even, block means m =
     0.20, 0.19, 0.18, 0.19. The row at 320 (a minus) is blank, so block 1's mean is 0.19 + 0.005 / 29;
-    a last row at 1211 opens a fifth block, blank for the position (dropped) but not for `fell`.
+    a last row at 1211 opens a fifth block, blank for the position (dropped) but not for `fell`, where
+    its one row against the median block's 30 marks it sparse and leaves it out of the fit.
     Trend of the four means at centres 0.15, 0.45, 0.75, 1.05 (thousands of updates), by hand: Sxx =
     0.45, Sxy = -0.006, slope -0.006 / 0.45 per 1000 updates; residuals 0.004, -0.002, -0.008, 0.006,
     s^2 = 120e-6 / 2, SE = sqrt(60e-6 / 0.45)."""
@@ -454,27 +455,35 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
     rows, u, v = ["update,stop_end/position,fell"], [], []
     for x in range(10, 1210, 10):
         val = means[(x - 10) // 300] + (0.005 if (x // 10) % 2 else -0.005)
-        rows.append(f"{x},{'' if x == 320 else val},0.001")
+        rows.append(f"{x},{'' if x == 320 else val},{0.001 if x < 1000 else 0.002}")
         u.append(x), v.append(np.nan if x == 320 else val)
-    rows.append("1211,,0.001")
+    rows.append("1211,,0.05")
     (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
-    s, m = cb.block_means(np.array(u + [1211.0]), np.array(v + [np.nan]), 300)
+    s, m, n = cb.block_means(np.array(u + [1211.0]), np.array(v + [np.nan]), 300)
     np.testing.assert_allclose(s, [0, 300, 600, 900])
     np.testing.assert_allclose(m, [0.20, 0.19 + 0.005 / 29, 0.18, 0.19], atol=1e-12)
+    assert n.tolist() == [30, 29, 30, 30] and not cb.sparse(n).any()
+    assert cb.sparse(np.array([30, 30, 30, 30, 15, 14, 1])).tolist() == [False] * 5 + [True, True]  # half of 30
     slope, se = cb.trend(s, np.array(means), 300)
     assert slope == pytest.approx(-0.006 / 0.45, rel=1e-9) and se == pytest.approx((60e-6 / 0.45) ** 0.5, rel=1e-9)
     assert all(np.isnan(cb.trend(s[:2], np.array(means[:2]), 300)))
+    # fell: 0.001 up to update 990, 0.002 from 1000 (block 3: rows 910-990 and 1000-1200, 9 and 21), then
+    # the sparse 0.05: block means 0.001, 0.001, 0.001, (9 * 0.001 + 21 * 0.002) / 30 = 0.0017, and 0.05*
+    # out of the fit. Slope of (0.001, 0.001, 0.001, 0.0017) at 0.15-1.05: Sxy = 0.45 * 0.0007 = 0.000315,
+    # slope 0.0007 per 1000 updates; residuals 0.00014, -0.00007, -0.00028, 0.00021, SE = sqrt(1.47e-7 / 2 / 0.45)
     assert cb.main([str(tmp_path), "--keys", "fell"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[:2] == [f"{tmp_path}: updates 10-1211, blocks of 300", "  fell: 0:0.001 300:0.001 600:0.001 900:0.001 1200:0.001"]
-    words = out[2].split()  # "slope S per 1000 updates (SE E)": 0 and 0 up to rounding
-    assert words[0] == "slope" and abs(float(words[1])) < 1e-15 and abs(float(words[-1].rstrip(")"))) < 1e-15
-    assert out[3] == "    rows: min 0.001, median 0.001, max 0.001; 100.0 % at the min"
+    assert out[:2] == [f"{tmp_path}: updates 10-1211, blocks of 300", "  fell: 0:0.001 300:0.001 600:0.001 900:0.0017 1200:0.05*"]
+    se_fell = (1.47e-7 / 2 / 0.45) ** 0.5
+    assert out[2] == f"    slope +0.0007 per 1000 updates (SE {se_fell:.2g}) (* 1200: 1 rows; left out)"
+    assert out[3] == "    rows: min 0.001, median 0.001, max 0.05; 81.8 % at the min"  # 99 of 121 rows
     # the position's 119 finite rows: 0.175 x 15 (block 2's minus rows), 0.185 x 44 (block 2 plus, block 1
     # minus but the blank one, block 3 minus), 0.195 x 45, 0.205 x 15: the 60th is 0.195; 15 / 119 at the min
     assert cb.row_summary(np.array(v + [np.nan])) == "    rows: min 0.175, median 0.195, max 0.205; 12.6 % at the min"
     assert cb.row_summary(np.array([np.nan])) == "    rows: no finite value"
     with pytest.raises(SystemExit, match="no column 'nope'"):
         cb.main([str(tmp_path), "--keys", "nope"])
+    with pytest.raises(SystemExit, match="no metrics.csv"):
+        cb.main([str(tmp_path / "missing")])
     with pytest.raises(ValueError, match="block must be >= 1"):
         cb.block_means(np.array(u, float), np.array(v), 0)
