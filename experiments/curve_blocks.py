@@ -88,7 +88,8 @@ def report(run_dir: str, keys, block: int) -> list[str]:
         slope, se = trend(s[~few], m[~few], block)
         blocks = " ".join(f"{int(a)}:{b:.4g}{'*' if f else ''}" for a, b, f in zip(s, m, few))
         lines.append(f"  {k}: {blocks}")
-        fit = f" (* {', '.join(f'{int(a)}: {c} rows' for a, c in zip(s[few], n[few]))}; left out)" if few.any() else ""
+        left_out = ", ".join(f"{int(a)}: {c} row" + ("s" if c != 1 else "") for a, c in zip(s[few], n[few]))
+        fit = f" (* {left_out}; left out)" if few.any() else ""
         lines.append((f"    slope {slope:+.3g} per 1000 updates (SE {se:.2g})" if math.isfinite(slope)
                       else "    slope: fewer than 3 blocks") + fit)
         lines.append(row_summary(np.asarray(cols[k])))

@@ -475,7 +475,7 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[:2] == [f"{tmp_path}: updates 10-1211, blocks of 300", "  fell: 0:0.001 300:0.001 600:0.001 900:0.0017 1200:0.05*"]
     se_fell = (1.47e-7 / 2 / 0.45) ** 0.5
-    assert out[2] == f"    slope +0.0007 per 1000 updates (SE {se_fell:.2g}) (* 1200: 1 rows; left out)"
+    assert out[2] == f"    slope +0.0007 per 1000 updates (SE {se_fell:.2g}) (* 1200: 1 row; left out)"
     assert out[3] == "    rows: min 0.001, median 0.001, max 0.05; 81.8 % at the min"  # 99 of 121 rows
     # the position's 119 finite rows: 0.175 x 15 (block 2's minus rows), 0.185 x 44 (block 2 plus, block 1
     # minus but the blank one, block 3 minus), 0.195 x 45, 0.205 x 15: the 60th is 0.195; 15 / 119 at the min
