@@ -17,7 +17,7 @@ import json
 import pathlib
 import sys
 
-from p2p_mjx.eval_metrics import in_se as _ratio
+from p2p_mjx.eval_metrics import in_se
 from p2p_mjx.sweep_report import paired_pooled, paired_vs_base
 
 
@@ -48,14 +48,14 @@ def main(argv: list[str] | None = None) -> int:
             continue
         print(name)
         for t, (n, dp, sp, dh, sh) in rows.items():
-            print(f"  {t} s: {n} robots, position {dp:+.3f} ({sp:.3f}) m [{_ratio(dp, sp):+.1f} se], "
-                  f"heading {dh:+.3f} ({sh:.3f}) rad [{_ratio(dh, sh):+.1f} se]")
+            print(f"  {t} s: {n} robots, position {dp:+.3f} ({sp:.3f}) m [{in_se(dp, sp):+.1f} se], "
+                  f"heading {dh:+.3f} ({sh:.3f}) rad [{in_se(dh, sh):+.1f} se]")
         p = pooled[name]
         (dp, sp), (dh, sh), (df, sf) = p["pos"], p["heading"], p["falls"]
         k = len(p["groups"])
         print(f"  pooled over {k} group{'s' * (k != 1)}: {p['n_stood']} robots, position {dp:+.4f} ({sp:.4f}) m "
-              f"[{_ratio(dp, sp):+.1f} se], heading {dh:+.4f} ({sh:.4f}) rad [{_ratio(dh, sh):+.1f} se]; "
-              f"falls {p['fell']} against {p['fell_base']} of {p['n']}, {df:+.0f} ({sf:.1f}) [{_ratio(df, sf):+.1f} se]")
+              f"[{in_se(dp, sp):+.1f} se], heading {dh:+.4f} ({sh:.4f}) rad [{in_se(dh, sh):+.1f} se]; "
+              f"falls {p['fell']} against {p['fell_base']} of {p['n']}, {df:+.0f} ({sf:.1f}) [{in_se(df, sf):+.1f} se]")
     return 0
 
 
