@@ -74,16 +74,18 @@ def row_summary(value: np.ndarray) -> str:
 
 
 def report(run_dir: str, keys, block: int) -> list[str]:
+    from p2p_mjx.errors import UserError
     from p2p_mjx.plotting import read_metrics
     cols = read_metrics(run_dir)
     if "update" not in cols:
-        raise SystemExit(f"{run_dir}/metrics.csv: no 'update' column (not written by p2p-mjx train?)")
+        raise UserError(f"{run_dir}/metrics.csv: no 'update' column (not written by p2p-mjx train?)")
     update = np.asarray(cols["update"])
     lines = [f"{run_dir}: updates {int(update.min())}-{int(update.max())}, blocks of {block}"]
     for k in keys:
         if k not in cols:
-            raise SystemExit(f"{run_dir}/metrics.csv: no column {k!r} (have e.g. {', '.join(list(cols)[:6])}, ...)")
-        s, m, n = block_means(update, np.asarray(cols[k]), block)
+            raise UserError(f"{run_dir}/metrics.csv: no column {k!r} (have e.g. {', '.join(list(cols)[:6])}, ...)")
+        value = np.asarray(cols[k])
+        s, m, n = block_means(update, value, block)
         few = sparse(n)
         slope, se = trend(s[~few], m[~few], block)
         blocks = " ".join(f"{int(a)}:{b:.4g}{'*' if f else ''}" for a, b, f in zip(s, m, few))
@@ -92,7 +94,7 @@ def report(run_dir: str, keys, block: int) -> list[str]:
         fit = f" (* {left_out}; left out)" if few.any() else ""
         lines.append((f"    slope {slope:+.3g} per 1000 updates (SE {se:.2g})" if math.isfinite(slope)
                       else "    slope: fewer than 3 blocks") + fit)
-        lines.append(row_summary(np.asarray(cols[k])))
+        lines.append(row_summary(value))
     return lines
 
 
@@ -108,7 +110,7 @@ def main(argv=None) -> int:
     for d in a.run_dirs:
         try:
             print("\n".join(report(d, a.keys, a.block)))
-        except UserError as e:  # no metrics.csv, or an empty one: one line, no traceback
+        except UserError as e:  # no metrics.csv, an empty one, or a missing column: one line, no traceback
             raise SystemExit(str(e)) from None
     return 0
 
