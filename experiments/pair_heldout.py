@@ -3,9 +3,10 @@
     python experiments/pair_heldout.py BASE/gap_summary.json OTHER/gap_summary.json [MORE ...]
 
 Each file is the `gap.json` (or `gap_summary.json`, the same without trajectories) of `p2p-mjx sim2sim
---commands SCRIPT --mjx`. Every OTHER is paired against BASE move by move on the CPU rollout's final
-position error (|(x, y)|) and heading error, over the whole script and per duration; the files must
-hold the same moves (name, displacement, duration) in the same order.
+--commands SCRIPT --mjx`, or the `sim2sim.json` of a run without `--mjx`. Every OTHER is paired against
+BASE move by move on the CPU rollout's final position error (|(x, y)|) and heading error, over the whole
+script and per duration; the files must hold the same moves (name, displacement, duration) in the same
+order, so a rollout that fell (its later moves unscored) pairs only with one that fell at the same move.
 """
 from __future__ import annotations
 
@@ -22,19 +23,24 @@ from p2p_mjx.eval_metrics import paired_diff as paired
 def move_errors(gap: dict, label: str) -> tuple[list, np.ndarray, np.ndarray]:
     """(moves as (name, dx, dy, dyaw, duration), CPU position errors, CPU heading errors)."""
     try:
-        cmds = gap["comparison"]["commands"]
+        if "comparison" in gap:  # gap.json: the moves scored in both rollouts, CPU errors under "cpu"
+            cmds = gap["comparison"]["commands"]
+            err = [(c["cpu"]["x"], c["cpu"]["y"], c["cpu"]["heading"]) for c in cmds]
+        else:  # sim2sim.json: every command, stands and moves left unscored by a fall included
+            cmds = [c for c in gap["commands"] if not c["standing"] and "error" in c]  # the scored moves
+            err = [(c["error"]["x"], c["error"]["y"], c["error"]["heading"]) for c in cmds]
         moves = [(c["name"], c["dx"], c["dy"], c["dyaw"], c["duration"]) for c in cmds]
-        pos = np.array([np.hypot(c["cpu"]["x"], c["cpu"]["y"]) for c in cmds])
-        head = np.array([abs(c["cpu"]["heading"]) for c in cmds])
+        pos = np.array([np.hypot(x, y) for x, y, _ in err])
+        head = np.array([abs(h) for _, _, h in err])
     except (KeyError, TypeError) as e:
-        raise ValueError(f"{label}: not a sim2sim --mjx gap.json ({e})") from None
+        raise ValueError(f"{label}: not a sim2sim.json or a sim2sim --mjx gap.json ({e})") from None
     return moves, pos, head
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    ap.add_argument("base", help="gap.json / gap_summary.json every other is paired against")
-    ap.add_argument("others", nargs="+", help="gap.json / gap_summary.json files of the same script")
+    ap.add_argument("base", help="gap.json / gap_summary.json / sim2sim.json every other is paired against")
+    ap.add_argument("others", nargs="+", help="files of the same script (either kind)")
     args = ap.parse_args(argv)
     try:
         runs = {p: move_errors(json.loads(pathlib.Path(p).read_text()), p) for p in [args.base, *args.others]}

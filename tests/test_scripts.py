@@ -487,3 +487,70 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
         cb.main([str(tmp_path / "missing")])
     with pytest.raises(ValueError, match="block must be >= 1"):
         cb.block_means(np.array(u, float), np.array(v), 0)
+
+
+def _load(name):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_make_heldout_script_draws_inside_the_trained_ranges(tmp_path):
+    """2 moves per duration, shuffled, each followed by its stand; displacements cut towards zero to 3
+    decimals (by hand: 0.30033 -> 0.3, -0.18009 -> -0.18, 1.2019 -> 1.201), inside range x duration;
+    the same seed gives the same file, another seed another; an existing --out is kept."""
+    import json
+    from p2p_mjx.config import EnvConfig
+    from p2p_mjx.sim2sim import load_script
+    mh = _load("make_heldout_script")
+    assert (mh.cut3(0.30033), mh.cut3(-0.18009), mh.cut3(1.2019), mh.cut3(-0.0004)) == (0.3, -0.18, 1.201, 0.0)
+    doc = mh.make_script(seed=7, per_duration=2)
+    moves, stands = doc["commands"][0::2], doc["commands"][1::2]
+    assert sorted(m["duration"] for m in moves) == [0.9, 0.9, 1.8, 1.8, 2.7, 2.7, 3.6, 3.6]
+    assert stands == [{"stand": 1.8}] * 8 and [m["name"] for m in moves] == [f"p2p{i:02d}" for i in range(8)]
+    cc = EnvConfig().commands
+    for m in moves:
+        T = m["duration"]
+        for f, (lo, hi) in (("dx", cc.vx_range), ("dy", cc.vy_range), ("dyaw", cc.wz_range)):
+            assert lo * T <= m[f] <= hi * T and round(m[f], 3) == m[f]
+    assert mh.make_script(seed=7, per_duration=2) == doc and mh.make_script(seed=8, per_duration=2) != doc
+    out = tmp_path / "s.json"
+    assert mh.main(["--seed", "7", "--per-duration", "2", "--out", str(out)]) == 0
+    assert json.loads(out.read_text()) == doc and len(load_script(out).commands) == 16
+    assert not load_script(out).warnings
+    assert mh.main(["--seed", "8", "--out", str(out)]) == 2 and json.loads(out.read_text()) == doc
+    assert mh.main(["--seed", "8", "--per-duration", "0", "--out", str(tmp_path / "t.json")]) == 2
+    assert mh.main(["--seed", "8", "--durations", "1.0", "--out", str(tmp_path / "t.json")]) == 2
+    assert mh.main(["--seed", "8", "--durations", "4.5", "--out", str(tmp_path / "t.json")]) == 2  # untrained
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_pair_heldout_reads_plain_sim2sim_json(tmp_path):
+    """A sim2sim.json (no --mjx): stands and the moves a fall left unscored are skipped. Base errors
+    (0.3, 0.4) -> 0.5 m and (0, 0.1), other (0, 0.2) and (0, 0.1): -0.15 (0.15) m as in the gap.json
+    test; heading 0.1, 0.2 against 0.1, 0.3: +0.05 (0.05) rad."""
+    import json
+
+    def run(errs, unscored=False):
+        cmds = []
+        for n, T, (x, y, h) in zip(("a", "b"), (0.9, 1.8), errs):
+            cmds += [{"name": n, "dx": 1.0, "dy": 0.0, "dyaw": 0.0, "duration": T, "standing": False,
+                      "error": {"x": x, "y": y, "heading": h}},
+                     {"name": "stand", "dx": 0.0, "dy": 0.0, "dyaw": 0.0, "duration": 1.8, "standing": True,
+                      "error": {"x": 9.0, "y": 9.0, "heading": 9.0}}]
+        if unscored:
+            cmds.append({"name": "c", "dx": 1.0, "dy": 0.0, "dyaw": 0.0, "duration": 0.9, "standing": False})
+        return json.dumps({"summary": {}, "commands": cmds})
+    base, other = tmp_path / "b.json", tmp_path / "o.json"
+    base.write_text(run([(0.3, 0.4, 0.1), (0.0, 0.1, -0.2)]))
+    other.write_text(run([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)], unscored=True))
+    r = subprocess.run(["python3", str(EXPERIMENTS / "pair_heldout.py"), str(base), str(other)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "all 2 moves: position -0.150 (0.150) m, heading +0.050 (0.050) rad" in r.stdout
+    (tmp_path / "bad.json").write_text(json.dumps({"commands": [{"name": "a"}]}))
+    r = subprocess.run(["python3", str(EXPERIMENTS / "pair_heldout.py"), str(base), str(tmp_path / "bad.json")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "not a sim2sim.json" in r.stderr
