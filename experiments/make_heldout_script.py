@@ -1,7 +1,8 @@
 """Write a fresh held-out command script for `p2p-mjx sim2sim`: point-to-point moves, as many per duration,
 in a seeded random order, each followed by a stand.
 
-    python experiments/make_heldout_script.py --seed 20241 --per-duration 10 --out experiments/commands/heldout_p2p40_s20241.json
+    python experiments/make_heldout_script.py --seed 20241 --per-duration 10 \
+        --out experiments/commands/heldout_p2p40_s20241.json
 
 Each move's velocities are drawn uniformly over the trained command ranges (`CommandConfig.vx_range`,
 `vy_range`, `wz_range` of the default env config) and multiplied by its duration; displacements are cut
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         doc = make_script(args.seed, args.per_duration, tuple(args.durations), args.stand)
-    except (UserError, ValueError) as e:  # a duration off the gait period, a bad stand, no moves
+    except (UserError, ValueError) as e:  # an untrained duration, a bad stand, no moves
         print(e, file=sys.stderr)
         return 2
     write_atomic(args.out, json.dumps(doc, indent=1) + "\n")

@@ -3,10 +3,11 @@
     python experiments/pair_heldout.py BASE/gap_summary.json OTHER/gap_summary.json [MORE ...]
 
 Each file is the `gap.json` (or `gap_summary.json`, the same without trajectories) of `p2p-mjx sim2sim
---commands SCRIPT --mjx`, or the `sim2sim.json` of a run without `--mjx`. Every OTHER is paired against
-BASE move by move on the CPU rollout's final position error (|(x, y)|) and heading error, over the whole
-script and per duration; the files must hold the same moves (name, displacement, duration) in the same
-order, so a rollout that fell (its later moves unscored) pairs only with one that fell at the same move.
+--commands SCRIPT --mjx`, or the `sim2sim.json` of any run (or a copy without its `trace`). Every OTHER
+is paired against BASE move by move on the CPU rollout's final position error (|(x, y)|) and heading
+error, over the whole script and per duration; the files must hold the same moves (name, displacement,
+duration) in the same order, so a rollout that fell (its later moves unscored) pairs only with one that
+fell at the same move.
 """
 from __future__ import annotations
 
