@@ -16,10 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
-import tempfile
 
 import numpy as np
 
@@ -37,7 +35,7 @@ def make_script(seed: int, per_duration: int = 5, durations=TRAINED_DURATIONS, s
                 cfg: EnvConfig = EnvConfig()) -> dict:
     """The script document: `per_duration` moves for each duration, shuffled, each followed by a stand."""
     if per_duration < 1:
-        raise ValueError(f"per_duration: expected >= 1, got {per_duration}")
+        raise UserError(f"per_duration: expected >= 1, got {per_duration}")
     untrained = [T for T in durations if not any(abs(T - d) < 1e-6 for d in TRAINED_DURATIONS)]
     if untrained:
         raise UserError(f"durations: expected some of the trained {', '.join(map(str, TRAINED_DURATIONS))} s, "
@@ -59,17 +57,6 @@ def make_script(seed: int, per_duration: int = 5, durations=TRAINED_DURATIONS, s
     return doc
 
 
-def write_atomic(path: pathlib.Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("--seed", type=int, required=True, help="the draw's seed (name it beside every result)")
@@ -88,10 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         doc = make_script(args.seed, args.per_duration, tuple(args.durations), args.stand)
-    except (UserError, ValueError) as e:  # an untrained duration, a bad stand, no moves
+    except UserError as e:  # an untrained duration, a bad stand, no moves
         print(e, file=sys.stderr)
         return 2
-    write_atomic(args.out, json.dumps(doc, indent=1) + "\n")
+    tmp = args.out.with_name(args.out.name + ".tmp")  # written whole, then renamed: no half-written script
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(args.out)
     n = len(doc["commands"]) // 2
     print(f"wrote {args.out}: {n} moves ({args.per_duration} per duration), seed {args.seed}")
     return 0

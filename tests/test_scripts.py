@@ -12,6 +12,15 @@ EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
 SCRIPTS = sorted(EXPERIMENTS.glob("*.sh"))
 
 
+def _load(name):
+    """experiments/<name>.py as a module (the scripts are not a package)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def test_there_are_scripts():
     assert {"gpu_job.sh", "gpu_pair.sh", "pack_jaxcache.sh"} <= {p.name for p in SCRIPTS}
 
@@ -175,10 +184,7 @@ def test_progress_profile_reads_a_slow_walk(tmp_path):
     1 m) and stop with the period: length-weighted progress (0.5 + 0.7) / 1.5 = 0.8 at the period's end
     and at rest, a quarter of it at each quarter period. A third robot fell (left out, like its
     errors), and a fourth was scored but its trajectory not kept (eval single keeps the first ones)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("progress_profile", EXPERIMENTS / "progress_profile.py")
-    pp = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(pp)
+    pp = _load("progress_profile")
     n_t, s, e, rest, kept, n = 200, 10, 110, 150, 3, 4
     traj = {"traj_pose": np.zeros((kept, n_t, 3), np.float32), "traj_p_end": np.zeros((kept, n_t, 2), np.float32),
             "score_moving": np.ones((n, 1), bool), "score_fell": np.array([[False], [False], [True], [False]]),
@@ -208,10 +214,7 @@ def test_command_gain_probe_summary():
     covers 0.6 m, one 1.8 s move of 0.5 m to the robot's left started facing +y (yaw pi/2, so the
     world displacement is -x) that covers 0.25 m. Rewards: 1.0 and 0.5 per moving step (steps 5-14),
     split 0.2 / 0.5 / 0.3 into a tracking, a gait and another term; the second robot falls later."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("command_gain_probe", EXPERIMENTS / "command_gain_probe.py")
-    cg = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cg)
+    cg = _load("command_gain_probe")
     n_t, stand, end = 20, 5, 14
     k = np.arange(n_t)
     ramp = np.clip((k - (stand - 1)) / (end - (stand - 1)), 0, 1)
@@ -285,10 +288,7 @@ def test_falls_by_friction_bands():
     """Six robots at frictions 0.12, 0.15, 0.25, 0.3, 1.0, 3.0 in bands [0.1, 0.2), [0.2, 0.5), [0.5, 3]:
     the first and the fifth fell; the standing ones' errors are averaged per band (0.3 lands in the
     middle band, 3.0 in the closed last one); an evaluation without per-robot lists is refused by name."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("falls_by_friction", EXPERIMENTS / "falls_by_friction.py")
-    fb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(fb)
+    fb = _load("falls_by_friction")
     res = {"groups": {"0.9": {"fell": [1, 0, 0], "pos_err": [0.5, 0.2, 0.1]},
                       "1.8": {"fell": [0, 1, 0], "pos_err": [0.3, 0.9, 0.4]}}}
     fell, pos = fb.per_robot(res, "m.json")
@@ -362,11 +362,8 @@ def test_falls_by_friction_rebuilds_the_protocols_robots():
     evaluated on the paper's range, so its robots are those of the default config; with friction per
     foot, lowest_foot is the lower of each robot's two foot values and the default its feet's mean."""
     import dataclasses
-    import importlib.util
     from p2p_mjx.config import EnvConfig, RandomizationConfig
-    spec = importlib.util.spec_from_file_location("falls_by_friction", EXPERIMENTS / "falls_by_friction.py")
-    fb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(fb)
+    fb = _load("falls_by_friction")
     base = fb.robot_friction(EnvConfig(), 0, 8)
     low = EnvConfig(randomization=RandomizationConfig(low_friction_fraction=1.0))
     np.testing.assert_allclose(fb.robot_friction(low, 0, 8), base, rtol=1e-6)
@@ -447,10 +444,7 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
     Trend of the four means at centres 0.15, 0.45, 0.75, 1.05 (thousands of updates), by hand: Sxx =
     0.45, Sxy = -0.006, slope -0.006 / 0.45 per 1000 updates; residuals 0.004, -0.002, -0.008, 0.006,
     s^2 = 120e-6 / 2, SE = sqrt(60e-6 / 0.45)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("curve_blocks", EXPERIMENTS / "curve_blocks.py")
-    cb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cb)
+    cb = _load("curve_blocks")
     means = (0.20, 0.19, 0.18, 0.19)
     rows, u, v = ["update,stop_end/position,fell"], [], []
     for x in range(10, 1210, 10):
@@ -487,14 +481,6 @@ def test_curve_blocks_means_and_trend(tmp_path, capsys):
         cb.main([str(tmp_path / "missing")])
     with pytest.raises(ValueError, match="block must be >= 1"):
         cb.block_means(np.array(u, float), np.array(v), 0)
-
-
-def _load(name):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_make_heldout_script_draws_inside_the_trained_ranges(tmp_path):
