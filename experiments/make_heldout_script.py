@@ -23,6 +23,7 @@ import numpy as np
 
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.errors import UserError
+from p2p_mjx.fileio import write_text_atomic
 from p2p_mjx.sim2sim import TRAINED_DURATIONS, parse_script
 
 
@@ -78,9 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as e:  # an untrained duration, a bad stand, no moves
         print(e, file=sys.stderr)
         return 2
-    tmp = args.out.with_name(args.out.name + ".tmp")  # written whole, then renamed: no half-written script
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    tmp.replace(args.out)
+    write_text_atomic(args.out, json.dumps(doc, indent=1) + "\n")  # no half-written script
     n = len(doc["commands"]) // 2
     print(f"wrote {args.out}: {n} moves ({args.per_duration} per duration), seed {args.seed}")
     return 0

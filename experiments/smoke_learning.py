@@ -25,6 +25,7 @@ import numpy as np
 from p2p_mjx import ppo
 from p2p_mjx.config import load_gin
 from p2p_mjx.eval_metrics import paired_diff
+from p2p_mjx.fileio import write_text_atomic
 from p2p_mjx.train import make_env, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -102,9 +103,7 @@ def main(argv=None) -> list[dict]:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         meta = {"gin": a.gin, "gin_param": a.gin_param, "robots": a.robots, "episode_steps": steps,
                 "jax_backend": jax.default_backend(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
-        tmp = a.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-        tmp.replace(a.out)
+        write_text_atomic(a.out, json.dumps({"meta": meta, "rows": rows}, indent=1))
     return rows
 
 

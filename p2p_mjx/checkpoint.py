@@ -24,6 +24,7 @@ import numpy as np
 
 from p2p_mjx.cli import UserError
 from p2p_mjx.config import EnvConfig, PPOConfig, config_hash, from_dict, to_dict
+from p2p_mjx.fileio import write_text_atomic
 
 CONFIG_FILE = "config.json"
 CKPT_DIR = "checkpoints"
@@ -57,9 +58,7 @@ def _shape_dtype(x) -> tuple[tuple, np.dtype]:
 def save_config(run_dir, env_cfg: EnvConfig, ppo_cfg: PPOConfig, **extra) -> None:
     d = {"env": to_dict(env_cfg), "ppo": to_dict(ppo_cfg), "config_hash": config_hash(env_cfg, ppo_cfg), **extra}
     p = pathlib.Path(run_dir) / CONFIG_FILE
-    tmp = p.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(d, indent=2, sort_keys=True, default=str))
-    tmp.replace(p)
+    write_text_atomic(p, json.dumps(d, indent=2, sort_keys=True, default=str))
 
 
 def load_config(run_dir) -> tuple[EnvConfig, PPOConfig, dict]:

@@ -16,6 +16,7 @@ import numpy as np
 
 from p2p_mjx import eval_metrics as M
 from p2p_mjx.errors import UserError
+from p2p_mjx.fileio import write_text_atomic
 
 DPI = 80
 FIGURES = {"single": ("fig4_single.png",), "continuous": ("fig5_tracking.png",),
@@ -358,9 +359,7 @@ def write_results_md(eval_dir=None, results_md="docs/RESULTS.md", fig_dir=None, 
     if ablation_dir is not None:
         body.append(_ablation_section(pathlib.Path(ablation_dir), figs, figrel))
     md.parent.mkdir(parents=True, exist_ok=True)
-    tmp = md.with_name(md.name + ".tmp")
-    tmp.write_text("\n".join(head) + "\n" + "\n".join(body))
-    tmp.replace(md)
+    write_text_atomic(md, "\n".join(head) + "\n" + "\n".join(body))
     return md
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from p2p_mjx import eval_metrics as M
 from p2p_mjx.config import EnvConfig
 from p2p_mjx.env import P2PEnv
+from p2p_mjx.fileio import write_text_atomic
 from p2p_mjx.geometry import quat_to_mat
 from p2p_mjx.policy_np import NumpyPolicy
 
@@ -354,8 +355,8 @@ def write(res: dict, out_dir) -> None:
     import pathlib
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(M.clean(res)))
-    (out / "table.md").write_text(summary_table(res) + "\n")
+    write_text_atomic(out / "metrics.json", json.dumps(M.clean(res)))
+    write_text_atomic(out / "table.md", summary_table(res) + "\n")
 
 
 def single(pol: NumpyPolicy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DURATIONS,

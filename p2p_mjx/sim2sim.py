@@ -54,6 +54,7 @@ from p2p_mjx.config import EnvConfig, NoiseConfig
 from p2p_mjx.deploy import (DEFAULT_POLICY, TICK_DT, P2PController, Sensors, StandInPolicy, benchmark_tick, load_policy,
                             policy_env_config)
 from p2p_mjx.errors import UserError
+from p2p_mjx.fileio import write_text_atomic
 from p2p_mjx.geometry import rot_z
 from p2p_mjx.robot import hold_pd, load_model, robot_spec
 
@@ -552,7 +553,7 @@ def write_outputs(result: dict, out_dir, plot: bool = True) -> dict:
     if plot:
         paths["plot"] = write_plot(result, out / "sim2sim.png")
     result = {**result, "outputs": paths}
-    (out / "sim2sim.json").write_text(json.dumps(result, indent=1))
+    write_text_atomic(out / "sim2sim.json", json.dumps(result, indent=1))
     return paths
 
 

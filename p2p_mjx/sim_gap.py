@@ -24,6 +24,7 @@ import pathlib
 import numpy as np
 
 from p2p_mjx.config import EnvConfig
+from p2p_mjx.fileio import write_text_atomic
 from p2p_mjx.sim2sim import CommandScript, _errors, move_means, rest_entry, target_xy, top_view_axes
 
 AXES = ("x", "y", "heading")
@@ -188,9 +189,7 @@ def write_gap(cpu: dict, mjx: dict, out_dir, meta: dict | None = None, plot: boo
     paths = {}
     for name, text in (("gap.json", json.dumps(doc, indent=1)),
                        ("gap.md", "# Sim-to-sim gap: MJX env vs CPU MuJoCo 1 kHz\n\n" + _meta_md(meta) + format_gap(g) + "\n")):
-        tmp = out / (name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(out / name)
+        write_text_atomic(out / name, text)
         paths[name] = str(out / name)
     if plot:
         paths["gap.png"] = write_gap_plot(cpu, mjx, out / "gap.png")

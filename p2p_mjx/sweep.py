@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from p2p_mjx.config import ConfigError, EnvConfig, PPOConfig, RewardWeights, config_hash
+from p2p_mjx.fileio import write_text_atomic
 
 SWEEP_JSON = "sweep.json"
 _FIELDS = tuple(f.name for f in dataclasses.fields(RewardWeights))
@@ -404,9 +405,7 @@ def _write_manifest(run_dir: pathlib.Path, env_cfg, ppo_cfg, variants, update, t
                        "changed": old.get(v.name) or {k: x for k, x in v.weights.items() if base.get(k) != x},
                        "weights": v.weights,
                        "diverged_at": v.diverged_at} for v in variants]}
-    tmp = run_dir / (SWEEP_JSON + ".tmp")
-    tmp.write_text(json.dumps(d, indent=2))
-    tmp.replace(run_dir / SWEEP_JSON)
+    write_text_atomic(run_dir / SWEEP_JSON, json.dumps(d, indent=2))
 
 
 def read_sweep(run_dir) -> dict:

@@ -17,6 +17,7 @@ import numpy as np
 
 from p2p_mjx.errors import UserError
 from p2p_mjx.eval_metrics import paired_diff
+from p2p_mjx.fileio import write_text_atomic
 
 # training-time metrics that mean the same under any reward weights (metrics.csv columns)
 TRACKING = (("move_end/position", "period-end position error (m)"),
@@ -224,8 +225,4 @@ def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablatio
         plt.close("all")
     else:
         lines += ["No variant has an evaluation yet (`<variant>/eval_single/metrics.json`).", ""]
-    md = out / "report.md"
-    tmp = out / "report.md.tmp"
-    tmp.write_text("\n".join(lines))
-    tmp.replace(md)
-    return md
+    return write_text_atomic(out / "report.md", "\n".join(lines))
