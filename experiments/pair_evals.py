@@ -8,7 +8,8 @@ paired against BASE, group by group, by `sweep_report.paired_vs_base`: only grou
 commanded displacements (same seed and n), over the robots that stood in both; then pooled over those
 groups (`sweep_report.paired_pooled`), with the paired difference in falls over every paired robot.
 `sweep-report` pairs within one sweep only; this pairs across sweeps, e.g. a variant against an earlier
-run's row.
+run's row. `--by-turn 0 0.5 1 2.1` also splits the pooled differences by the commanded turn |dyaw|
+(rad) into those bands (`sweep_report.paired_by_turn`).
 """
 from __future__ import annotations
 
@@ -18,14 +19,19 @@ import pathlib
 import sys
 
 from p2p_mjx.eval_metrics import in_se
-from p2p_mjx.sweep_report import paired_pooled, paired_vs_base
+from p2p_mjx.sweep_report import paired_by_turn, paired_pooled, paired_vs_base
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("base", help="the eval_single metrics.json every other is paired against")
     ap.add_argument("others", nargs="+", help="eval_single metrics.json files to pair against BASE")
+    ap.add_argument("--by-turn", nargs="+", type=float, metavar="EDGE",
+                    help="also split the pooled differences by commanded |dyaw| into these bands (rad)")
     args = ap.parse_args(argv)
+    if args.by_turn is not None and (len(args.by_turn) < 2 or any(b <= a for a, b in zip(args.by_turn, args.by_turn[1:]))):
+        print(f"--by-turn: expected at least two increasing edges (rad), got {args.by_turn}", file=sys.stderr)
+        return 2
     argv = [args.base, *args.others]
     evals = {}
     for p in argv:
@@ -40,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     base = argv[0]
     pairs, pooled = paired_vs_base(evals, base), paired_pooled(evals, base)
+    turns = paired_by_turn(evals, base, args.by_turn) if args.by_turn is not None else {}
     print(f"paired against {base} (difference = other - base; standard error in brackets)")
     for name in argv[1:]:
         rows = pairs.get(name)
@@ -56,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  pooled over {k} group{'s' * (k != 1)}: {p['n_stood']} robots, position {dp:+.4f} ({sp:.4f}) m "
               f"[{in_se(dp, sp):+.1f} se], heading {dh:+.4f} ({sh:.4f}) rad [{in_se(dh, sh):+.1f} se]; "
               f"falls {p['fell']} against {p['fell_base']} of {p['n']}, {df:+.0f} ({sf:.1f}) [{in_se(df, sf):+.1f} se]")
+        for lo, hi, n, (dp, sp), (dh, sh) in turns.get(name, []):
+            print(f"  |dyaw| {lo:g}-{hi:g} rad: {n} robots, position {dp:+.4f} ({sp:.4f}) m, "
+                  f"heading {dh:+.4f} ({sh:.4f}) rad [{in_se(dh, sh):+.1f} se]")
     return 0
 
 

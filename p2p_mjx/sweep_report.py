@@ -165,6 +165,38 @@ def paired_pooled(evals: dict, base: str) -> dict:
     return out
 
 
+def paired_by_turn(evals: dict, base: str, edges) -> dict:
+    """name -> [(lo, hi, n, (pos diff mean, se), (heading diff mean, se)), ...]: the paired differences
+    of `paired_pooled` (every matched group, the robots that stood in both) split by the commanded turn
+    |dyaw| into the bands [edges[i], edges[i+1]) (the last one closed), e.g. to tell a heading lost on
+    the turns from one lost on the straight moves. A band with fewer than 2 robots gets NaNs."""
+    edges = [float(e) for e in edges]
+    if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])):
+        raise ValueError(f"turn bands: expected at least two increasing edges (rad), got {edges}")
+    out = {}
+    bg = evals.get(base, {}).get("groups", {})
+    nan = (float("nan"), float("nan"))
+    for name, e in evals.items():
+        if name == base:
+            continue
+        matched = list(_matched_groups(e, bg))
+        if not matched:
+            continue
+        turn = np.abs(np.concatenate([g["displacement"][:, 2] for _, g, _ in matched]))
+        cat = {k: (np.concatenate([g[k] for _, g, _ in matched]), np.concatenate([b[k] for _, _, b in matched]))
+               for k in ("pos_err", "heading_err", "fell")}
+        stood = (cat["fell"][0] == 0) & (cat["fell"][1] == 0)
+        rows = []
+        for i, (lo, hi) in enumerate(zip(edges, edges[1:])):
+            inside = (turn >= lo) & ((turn <= hi) if i == len(edges) - 2 else (turn < hi))
+            m = stood & inside
+            n = int(m.sum())
+            dp, dh = (paired_diff((cat[k][0] - cat[k][1])[m]) if n >= 2 else nan for k in ("pos_err", "heading_err"))
+            rows.append((lo, hi, n, dp, dh))
+        out[name] = rows
+    return out
+
+
 def write_report(sweep_dir, out_dir, last: int = 5, title: str = "Reward ablation", smooth: int = 5,
                  note: str | None = None) -> pathlib.Path:
     import matplotlib

@@ -216,3 +216,47 @@ def test_paired_pooled_pools_the_matched_groups_and_counts_every_paired_robots_f
     only = sweep_report.paired_pooled({"b": evals["b"], "o": {"groups": {"1.8": evals["o"]["groups"]["1.8"]}}}, "b")["o"]
     assert only["n_stood"] == 0 and all(v != v for v in (*only["pos"], *only["heading"]))  # NaN
     assert only["falls"] == pytest.approx((0.0, 2 ** 0.5 * 2 ** 0.5))  # differences +1, -1: std sqrt 2, x sqrt 2
+
+
+def test_paired_by_turn_splits_the_pooled_differences_by_commanded_turn():
+    """Five robots turning 0.1, 0.4, 0.6, 0.9 and 1.0 rad; base's fourth fell, so it is left out. With
+    bands [0, 0.5) and [0.5, 1.0] (the last closed, so 1.0 is in it) the heading differences are
+    +0.1, +0.3 (mean 0.2, se std 0.1414 / sqrt 2 = 0.1) and -0.2, 0.0 (mean -0.1, se 0.1); the
+    position differences 0.05 each in the first band. With a third edge at 2.0 the 1.0-rad robot moves
+    to the last band, leaving one robot in [0.5, 1.0) and one in [1.0, 2.0]: NaN for both."""
+    def grp(pos, head, fell):
+        return dict(displacement=[[0.3, 0.0, y] for y in (0.1, 0.4, 0.6, 0.9, 1.0)], pos_err=pos,
+                    heading_err=head, fell=fell)
+    evals = {"base": {"groups": {"0.9": grp([0.1] * 5, [0.2, 0.1, 0.5, 0.3, 0.4], [0, 0, 0, 1, 0])}},
+             "other": {"groups": {"0.9": grp([0.15, 0.15, 0.1, 0.1, 0.1], [0.3, 0.4, 0.3, 0.3, 0.4], [0] * 5)}}}
+    (lo1, hi1, n1, p1, h1), (lo2, hi2, n2, p2, h2) = sweep_report.paired_by_turn(evals, "base", [0, 0.5, 1.0])["other"]
+    assert (lo1, hi1, n1, lo2, hi2, n2) == (0.0, 0.5, 2, 0.5, 1.0, 2)
+    assert h1 == pytest.approx((0.2, 0.1)) and h2 == pytest.approx((-0.1, 0.1))
+    assert p1 == pytest.approx((0.05, 0.0), abs=1e-12)
+    rows = sweep_report.paired_by_turn(evals, "base", [0, 0.5, 1.0, 2.0])["other"]
+    assert [r[2] for r in rows] == [2, 1, 1]
+    assert all(x != x for r in rows[1:] for x in (*r[3], *r[4]))  # NaN: fewer than 2 robots
+    with pytest.raises(ValueError, match="at least two increasing edges"):
+        sweep_report.paired_by_turn(evals, "base", [0.5, 0.5])
+
+
+def test_pair_evals_script_prints_the_turn_bands(tmp_path, capsys):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("pair_evals", ROOT / "experiments" / "pair_evals.py")
+    pair_evals = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pair_evals)
+    disp = [[0.3, 0.0, 0.1], [0.3, 0.0, 0.2], [0.3, 0.0, 0.8], [0.3, 0.0, 0.9]]
+    paths = []
+    for name, head in (("base", [0.1, 0.1, 0.2, 0.2]), ("other", [0.2, 0.4, 0.2, 0.2])):
+        p = tmp_path / name / "metrics.json"
+        p.parent.mkdir()
+        p.write_text(json.dumps({"groups": {"0.9": dict(displacement=disp, pos_err=[0.1] * 4, heading_err=head,
+                                                         fell=[0] * 4)}}))
+        paths.append(str(p))
+    assert pair_evals.main([*paths, "--by-turn", "0", "0.5", "1"]) == 0
+    out = capsys.readouterr().out
+    # first band: heading differences +0.1, +0.3 (mean 0.2, se 0.1); second: 0, 0 (se 0, no ratio)
+    assert "  |dyaw| 0-0.5 rad: 2 robots, position +0.0000 (0.0000) m, heading +0.2000 (0.1000) rad [+2.0 se]" in out
+    assert "  |dyaw| 0.5-1 rad: 2 robots, position +0.0000 (0.0000) m, heading +0.0000 (0.0000) rad [+nan se]" in out
+    assert pair_evals.main([*paths, "--by-turn", "1"]) == 2
+    assert "--by-turn: expected at least two increasing edges" in capsys.readouterr().err
