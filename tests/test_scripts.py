@@ -1,6 +1,7 @@
 """The GPU-machine shell scripts parse (a syntax error would only show on the device, costing a job)."""
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import subprocess
@@ -540,3 +541,73 @@ def test_pair_heldout_reads_plain_sim2sim_json(tmp_path):
     r = subprocess.run(["python3", str(EXPERIMENTS / "pair_heldout.py"), str(base), str(tmp_path / "bad.json")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "not a sim2sim.json" in r.stderr
+
+
+def test_eval_export_runs_the_plan_keeps_the_layout_and_skips_what_is_done(tmp_path, monkeypatch, capsys):
+    """eval_export with a stand-in for its subprocesses: each command 'writes' what the real one would;
+    the step then keeps only the layout's files (gap.md and gap_summary.json, the latter gap.json's meta
+    and comparison; sim2sim_summary.json without the trace), pairs against BASE's same folder, and a
+    second run skips every step whose kept result exists (only the pairings run again)."""
+    ee = _load("eval_export")
+    run, npz = tmp_path / "run", tmp_path / "p.npz"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    npz.write_bytes(b"x")
+    base = tmp_path / "base"
+    for f in ("sim_gap_heldout20_u1/gap_summary.json", "heldout_p2p200_s20242_u1/sim2sim_summary.json"):
+        (base / f).parent.mkdir(parents=True)
+        (base / f).write_text("{}")
+    ran = []
+
+    def fake_run(argv, log):
+        ran.append(argv)
+        if "sim2sim" in argv:
+            d = pathlib.Path(argv[argv.index("--out") + 1])
+            d.mkdir(parents=True)
+            if "--mjx" in argv:
+                (d / "gap.json").write_text(json.dumps({"meta": 1, "comparison": 2, "mjx": 3, "cpu": 4}))
+                (d / "gap.md").write_text("table")
+                (d / "gap.png").write_bytes(b"png")
+            else:
+                (d / "sim2sim.json").write_text(json.dumps({"commands": [], "summary": 5, "trace": [6]}))
+        return 0
+
+    monkeypatch.setattr(ee, "_run", fake_run)
+    out = tmp_path / "out"
+    args = [str(run), str(npz), str(out), "--tag", "u2", "--base", str(base), "--base-tag", "u1",
+            "--steps", "heldout20", "heldout200"]
+    assert ee.main(args) == 0
+    g = out / "sim_gap_heldout20_u2"
+    assert sorted(p.name for p in g.iterdir()) == ["gap.md", "gap_summary.json"]
+    assert json.loads((g / "gap_summary.json").read_text()) == {"meta": 1, "comparison": 2}
+    h = out / "heldout_p2p200_s20242_u2"
+    assert sorted(p.name for p in h.iterdir()) == ["sim2sim_summary.json"]
+    assert json.loads((h / "sim2sim_summary.json").read_text()) == {"commands": [], "summary": 5}
+    pairs = [a for a in ran if "pair_heldout.py" in a[1]]
+    assert [a[2:] for a in pairs] == [[str(base / "sim_gap_heldout20_u1/gap_summary.json"), str(g / "gap_summary.json")],
+                                      [str(base / "heldout_p2p200_s20242_u1/sim2sim_summary.json"),
+                                       str(h / "sim2sim_summary.json")]]
+    ran.clear()
+    assert ee.main(args) == 0
+    assert [a[1].endswith("pair_heldout.py") for a in ran] == [True, True]  # no rollout again
+    assert "exists, skipped" in capsys.readouterr().out
+
+
+def test_eval_export_refuses_bad_input_by_name(tmp_path, capsys):
+    ee = _load("eval_export")
+    run, npz = tmp_path / "run", tmp_path / "p.npz"
+    run.mkdir()
+    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1"]) == 2
+    assert "run/config.json: no such file (expected RUN/config.json)" in capsys.readouterr().err
+    (run / "config.json").write_text("{}")
+    npz.write_bytes(b"x")
+    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1", "--steps", "n128", "nope"]) == 2
+    assert "--steps: unknown ['nope']" in capsys.readouterr().err
+    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1", "--base", str(tmp_path)]) == 2
+    assert "robust_friction_u1: no such file or folder (the robust step's base)" in capsys.readouterr().err
+    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1", "--pair", "n5=x"]) == 2
+    assert "--pair: unknown step ['n5']" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing written
+    with pytest.raises(ValueError, match="no \\['comparison'\\]"):
+        (tmp_path / "gap.json").write_text(json.dumps({"meta": 1}))
+        ee.write_summary("gap", tmp_path)
