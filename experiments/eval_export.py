@@ -1,31 +1,35 @@
 """Evaluate one exported policy by the CPU protocols a GPU plan asks for, into the docs/data layout.
 
-    python experiments/eval_export.py RUN NPZ OUT --tag u3644 [--base DIR --base-tag u3644]
+    python experiments/eval_export.py RUN NPZ OUT --tag u3644 [--base DIR [--base-tag u3644]]
         [--steps robust n128 heldout20 heldout200 n1000] [--pair STEP=PATH ...] [--dry-run]
 
-RUN is the unpacked run directory (its env config draws the robots; every protocol resets the
-training's slippery-floor share to 0), NPZ its export. Each step writes one folder under OUT, named as
-in `docs/data/gpu_*/README.md`, keeps only the files that layout keeps, and, with `--base`, pairs the
-result against the same folder of BASE (at `--base-tag`) with `experiments/pair_*.py`:
+RUN is the unpacked run directory and NPZ its export. The 128- and 1000-robot evaluations draw their
+robots from RUN's env config (every protocol resets the training's slippery-floor share to 0); the
+other steps use the config stored in NPZ. Each step writes one folder under OUT, named as in
+`docs/data/gpu_*/README.md`, removes the large outputs that layout does not keep, and, with `--base`,
+pairs the result against the same folder of BASE (at `--base-tag`) with `experiments/pair_*.py`, which
+only read BASE:
 
 - robust: the low-friction sweep (`p2p-mjx eval robustness --friction 0.1 0.15 0.2 0.3 --n 250
   --robust-duration 3.6 --seed 0`) -> `robust_friction_<tag>/`, `fell.npz` instead of the trajectories;
 - n128 / n1000: `sweep.evaluate_export(RUN, NPZ, n_per_group=128 / 1000)` -> `eval_single_<tag>/` /
-  `eval_single_n1000_<tag>/`, paired with `--by-turn 0 0.5 1 1.5 2.2` (n1000 also by friction);
+  `eval_single_n1000_<tag>/`, paired with `--by-turn 0 0.5 1 1.5 inf`; n1000 also printed by friction
+  (`falls_by_friction.py`, the new evaluation alone);
 - heldout20: `p2p-mjx sim2sim --commands experiments/commands/heldout_p2p20.json --mjx` ->
   `sim_gap_heldout20_<tag>/` (`gap.md`, `gap_summary.json`: `gap.json`'s `meta` and `comparison`);
 - heldout200: `p2p-mjx sim2sim --commands experiments/commands/heldout_p2p200_s20242.json` ->
   `heldout_p2p200_s20242_<tag>/` (`sim2sim_summary.json`: `sim2sim.json` without its trace).
 
-A step whose kept result already exists is skipped, so a run stopped halfway is continued by the same
-command. `--pair STEP=PATH` pairs that step against PATH instead (a folder, or the file the pairing
-script reads). Every command's output goes to the terminal and to OUT/eval_export_<tag>.log.
+A step whose kept files all exist is skipped, so a run stopped halfway is continued by the same command.
+`--pair STEP=PATH` pairs that step against PATH instead (the file the pairing script reads, or the
+folder holding it). Every command and its output also go to OUT/eval_export_<tag>.log (the results'
+provenance: commit it with them or delete it).
 """
-
 import argparse
 import dataclasses
 import json
 import pathlib
+import shlex
 import subprocess
 import sys
 import time
@@ -33,7 +37,9 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STEPS = ("robust", "n128", "heldout20", "heldout200", "n1000")
 DEFAULT_STEPS = ("robust", "n128", "heldout20", "heldout200")
-TURN_BANDS = ("0", "0.5", "1", "1.5", "2.2")
+TURN_BANDS = ("0", "0.5", "1", "1.5", "inf")
+FOLDERS = {"robust": "robust_friction_{}", "n128": "eval_single_{}", "n1000": "eval_single_n1000_{}",
+           "heldout20": "sim_gap_heldout20_{}", "heldout200": "heldout_p2p200_s20242_{}"}
 
 
 # (no `from __future__ import annotations` in this file: string annotations would make the dataclass
@@ -41,18 +47,18 @@ TURN_BANDS = ("0", "0.5", "1", "1.5", "2.2")
 @dataclasses.dataclass(frozen=True)
 class Step:
     name: str
-    folder: str              # under OUT, and under BASE for the pairing
+    folder: str              # under OUT (FOLDERS[name] at the tag)
     commands: tuple          # argv lists, run in order
     summary: str | None      # "gap" or "sim2sim": the summary file written from the full output
-    keep: tuple              # the files kept in the folder; the first one marks the step as done
-    pair_file: str           # what the pairing script reads in BASE's folder ('' = the folder itself)
+    keep: tuple              # the files the layout keeps; all present = the step is done
+    drop: tuple              # the commands' large outputs the layout does not keep (removed)
+    pair_file: str           # what the pairing script reads in a folder ('' = the folder itself)
 
     def pair_commands(self, base_path: pathlib.Path, out_dir: pathlib.Path, run: str) -> list[list[str]]:
         py = sys.executable
-        target = out_dir / self.folder
-        other = target / self.pair_file if self.pair_file else target
+        other = out_dir / self.folder / self.pair_file
         if self.name == "robust":
-            return [[py, str(ROOT / "experiments/pair_falls.py"), str(base_path), str(target)]]
+            return [[py, str(ROOT / "experiments/pair_falls.py"), str(base_path), str(other)]]
         if self.name in ("n128", "n1000"):
             cmds = [[py, str(ROOT / "experiments/pair_evals.py"), str(base_path), str(other), "--by-turn", *TURN_BANDS]]
             if self.name == "n1000":
@@ -69,31 +75,34 @@ def _eval_single(run: str, npz: str, n: int, out: pathlib.Path) -> list[str]:
 
 def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -> list[Step]:
     """The steps, in the order asked, with their commands (nothing is run)."""
-    cli = [sys.executable, "-m", "p2p_mjx.cli"]
-    cmd_dir = ROOT / "experiments/commands"
-    made = {
-        "robust": lambda f: Step("robust", f, (
-            [*cli, "eval", "robustness", "--policy", npz, "--friction", "0.1", "0.15", "0.2", "0.3", "--n", "250",
-             "--robust-duration", "3.6", "--seed", "0", "--out", str(out / f)],
-            [sys.executable, str(ROOT / "experiments/pair_falls.py"), str(out / f), "--write-fell"]),
-            None, ("fell.npz", "metrics.json", "table.md", "robustness_friction.png"), ""),
-        "n128": lambda f: Step("n128", f, (_eval_single(run, npz, 128, out / f),), None,
-                               ("metrics.json", "table.md"), "metrics.json"),
-        "n1000": lambda f: Step("n1000", f, (_eval_single(run, npz, 1000, out / f),), None,
-                                ("metrics.json", "table.md"), "metrics.json"),
-        "heldout20": lambda f: Step("heldout20", f, (
-            [*cli, "sim2sim", "--policy", npz, "--commands", str(cmd_dir / "heldout_p2p20.json"), "--out",
-             str(out / f), "--mjx"],), "gap", ("gap_summary.json", "gap.md"), "gap_summary.json"),
-        "heldout200": lambda f: Step("heldout200", f, (
-            [*cli, "sim2sim", "--policy", npz, "--commands", str(cmd_dir / "heldout_p2p200_s20242.json"), "--out",
-             str(out / f)],), "sim2sim", ("sim2sim_summary.json",), "sim2sim_summary.json"),
-    }
-    folders = {"robust": "robust_friction_{}", "n128": "eval_single_{}", "n1000": "eval_single_n1000_{}",
-               "heldout20": "sim_gap_heldout20_{}", "heldout200": "heldout_p2p200_s20242_{}"}
     unknown = [s for s in steps if s not in STEPS]
     if unknown:
         raise ValueError(f"--steps: unknown {unknown}; expected some of {list(STEPS)}")
-    return [made[s](folders[s].format(tag)) for s in steps]
+    cli = [sys.executable, "-m", "p2p_mjx.cli"]
+    cmd_dir = ROOT / "experiments/commands"
+    sim_out = ("sim2sim.json", "sim2sim.png")
+
+    def make(name: str) -> Step:
+        f = FOLDERS[name].format(tag)
+        if name == "robust":
+            return Step(name, f, (
+                [*cli, "eval", "robustness", "--policy", npz, "--friction", "0.1", "0.15", "0.2", "0.3", "--n", "250",
+                 "--robust-duration", "3.6", "--seed", "0", "--out", str(out / f)],
+                [sys.executable, str(ROOT / "experiments/pair_falls.py"), str(out / f), "--write-fell"]),
+                None, ("metrics.json", "table.md", "robustness_friction.png", "fell.npz"), ("trajectories.npz",), "")
+        if name in ("n128", "n1000"):
+            return Step(name, f, (_eval_single(run, npz, 128 if name == "n128" else 1000, out / f),), None,
+                        ("metrics.json", "table.md"), (), "metrics.json")
+        if name == "heldout20":
+            return Step(name, f, (
+                [*cli, "sim2sim", "--policy", npz, "--commands", str(cmd_dir / "heldout_p2p20.json"), "--out",
+                 str(out / f), "--mjx"],), "gap", ("gap.md", "gap_summary.json"), ("gap.json", "gap.png", *sim_out),
+                "gap_summary.json")
+        return Step(name, f, (
+            [*cli, "sim2sim", "--policy", npz, "--commands", str(cmd_dir / "heldout_p2p200_s20242.json"), "--out",
+             str(out / f)],), "sim2sim", ("sim2sim_summary.json",), sim_out, "sim2sim_summary.json")
+
+    return [make(s) for s in steps]
 
 
 def write_summary(kind: str, folder: pathlib.Path) -> pathlib.Path:
@@ -115,23 +124,44 @@ def write_summary(kind: str, folder: pathlib.Path) -> pathlib.Path:
     return dst
 
 
-def prune(folder: pathlib.Path, keep) -> list[str]:
-    """Remove the files of folder not in keep (the layout's large or redundant outputs); their names."""
-    gone = sorted(p.name for p in folder.iterdir() if p.is_file() and p.name not in keep)
+def drop_outputs(folder: pathlib.Path, drop) -> list[str]:
+    """Remove the named large outputs from folder (nothing else); the names removed."""
+    gone = [name for name in drop if (folder / name).is_file()]
     for name in gone:
         (folder / name).unlink()
     return gone
 
 
 def _run(argv, log) -> int:
-    print("$", " ".join(argv), flush=True)
-    log.write("$ " + " ".join(argv) + "\n")
+    print("$", shlex.join(argv), flush=True)
+    log.write("$ " + shlex.join(argv) + "\n")
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     for line in p.stdout:
         sys.stdout.write(line)
         log.write(line)
     log.flush()
     return p.wait()
+
+
+def _bases(steps, overrides: dict, base: str | None, base_tag: str) -> dict:
+    """step name -> the path its pairing reads; ValueError naming a missing or unusable one."""
+    out = {}
+    for s in steps:
+        if s.name in overrides:
+            p = pathlib.Path(overrides[s.name]).resolve()
+            if s.pair_file and p.is_dir():
+                p = p / s.pair_file
+        elif base:
+            p = pathlib.Path(base).resolve() / FOLDERS[s.name].format(base_tag) / s.pair_file
+        else:
+            continue
+        ok = (p.is_dir() and any((p / f).is_file() for f in ("fell.npz", "trajectories.npz"))) if s.name == "robust" \
+            else p.is_file()
+        if not ok:
+            want = "a robustness folder with fell.npz or trajectories.npz" if s.name == "robust" else f"a {s.pair_file}"
+            raise ValueError(f"{p}: not {want} (the {s.name} step's base)")
+        out[s.name] = p
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,42 +183,43 @@ def main(argv: list[str] | None = None) -> int:
         if not path.is_file():
             print(f"{path}: no such file (expected {what})", file=sys.stderr)
             return 2
+    if args.base_tag and not args.base:
+        print("--base-tag: given without --base", file=sys.stderr)
+        return 2
+    if any("=" not in p or not p.split("=", 1)[1] for p in args.pair):
+        print(f"--pair: expected STEP=PATH, got {args.pair}", file=sys.stderr)
+        return 2
+    overrides = dict(p.split("=", 1) for p in args.pair)
     try:
         steps = plan(str(run), str(npz), out, args.tag, args.steps)
-        overrides = dict(p.split("=", 1) for p in args.pair)
+        stray = [s for s in overrides if s not in args.steps]
+        if stray:
+            raise ValueError(f"--pair: step {stray} is not among --steps {args.steps}")
+        bases = _bases(steps, overrides, args.base, args.base_tag or args.tag)
     except ValueError as e:
-        print(e if "--steps" in str(e) else f"--pair: expected STEP=PATH, got {args.pair}", file=sys.stderr)
+        print(e, file=sys.stderr)
         return 2
-    bad = [s for s in overrides if s not in STEPS]
-    if bad:
-        print(f"--pair: unknown step {bad}; expected some of {list(STEPS)}", file=sys.stderr)
+    same = [s.name for s in steps if s.name in bases and (out / s.folder) in (bases[s.name], bases[s.name].parent)]
+    if same:
+        print(f"{same}: OUT's folder is the base's; pairing a result with itself would overwrite it", file=sys.stderr)
         return 2
-    bases = {}
-    for s in steps:
-        if s.name in overrides:
-            bases[s.name] = pathlib.Path(overrides[s.name]).resolve()
-        elif args.base:
-            folder = s.folder.rsplit("_", 1)[0] + "_" + (args.base_tag or args.tag)
-            bases[s.name] = pathlib.Path(args.base).resolve() / folder / s.pair_file
-        if s.name in bases and not bases[s.name].exists():
-            print(f"{bases[s.name]}: no such file or folder (the {s.name} step's base)", file=sys.stderr)
-            return 2
     if args.dry_run:
         for s in steps:
             print(f"# {s.name} -> {out / s.folder}")
             for c in s.commands:
-                print(" ".join(c))
+                print(shlex.join(c))
             if s.summary:
-                print(f"(write {out / s.folder}/{s.keep[0]})")
+                print(f"# then {out / s.folder / s.pair_file} is written, and {', '.join(s.drop)} removed")
             for c in s.pair_commands(bases[s.name], out, str(run)) if s.name in bases else []:
-                print(" ".join(c))
+                print(shlex.join(c))
         return 0
     out.mkdir(parents=True, exist_ok=True)
     with open(out / f"eval_export_{args.tag}.log", "a") as log:
         for s in steps:
             folder = out / s.folder
-            if (folder / s.keep[0]).is_file():
-                print(f"# {s.name}: {folder / s.keep[0]} exists, skipped", flush=True)
+            if all((folder / f).is_file() for f in s.keep):
+                drop_outputs(folder, s.drop)  # in case a run stopped between the summary and the removal
+                print(f"# {s.name}: {folder} done, skipped", flush=True)
             else:
                 t0 = time.time()
                 for c in s.commands:
@@ -197,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
                         return 1
                 if s.summary:
                     write_summary(s.summary, folder)
-                prune(folder, s.keep)
+                drop_outputs(folder, s.drop)
                 print(f"# {s.name}: {time.time() - t0:.0f} s", flush=True)
             for c in s.pair_commands(bases[s.name], out, str(run)) if s.name in bases else []:
                 if _run(c, log) != 0:

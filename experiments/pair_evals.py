@@ -8,7 +8,7 @@ paired against BASE, group by group, by `sweep_report.paired_vs_base`: only grou
 commanded displacements (same seed and n), over the robots that stood in both; then pooled over those
 groups (`sweep_report.paired_pooled`), with the paired difference in falls over every paired robot.
 `sweep-report` pairs within one sweep only; this pairs across sweeps, e.g. a variant against an earlier
-run's row. `--by-turn 0 0.5 1 1.5 2.2` also splits the pooled differences by the commanded turn |dyaw|
+run's row. `--by-turn 0 0.5 1 1.5 inf` also splits the pooled differences by the commanded turn |dyaw|
 (rad) into those bands (`sweep_report.paired_by_turn`).
 """
 from __future__ import annotations

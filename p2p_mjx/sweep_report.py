@@ -168,8 +168,10 @@ def paired_pooled(evals: dict, base: str) -> dict:
 def paired_by_turn(evals: dict, base: str, edges) -> dict:
     """name -> [(lo, hi, n, (pos diff mean, se), (heading diff mean, se)), ...]: the paired differences
     of `paired_pooled` (every matched group, the robots that stood in both) split by the commanded turn
-    |dyaw| into the bands [edges[i], edges[i+1]) (the last one closed), e.g. to tell a heading lost on
-    the turns from one lost on the straight moves. A band with fewer than 2 robots gets NaNs."""
+    |dyaw| into the bands [edges[i], edges[i+1]) (the last one closed; `inf` takes every larger turn;
+    robots outside [edges[0], edges[-1]] are left out), e.g. to see where along the turns a heading is
+    lost (the turn grows with the move's duration, so a band mixes durations unevenly). A band with
+    fewer than 2 robots gets NaNs."""
     edges = [float(e) for e in edges]
     if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])):
         raise ValueError(f"turn bands: expected at least two increasing edges (rad), got {edges}")

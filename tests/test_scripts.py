@@ -544,70 +544,116 @@ def test_pair_heldout_reads_plain_sim2sim_json(tmp_path):
 
 
 def test_eval_export_runs_the_plan_keeps_the_layout_and_skips_what_is_done(tmp_path, monkeypatch, capsys):
-    """eval_export with a stand-in for its subprocesses: each command 'writes' what the real one would;
-    the step then keeps only the layout's files (gap.md and gap_summary.json, the latter gap.json's meta
-    and comparison; sim2sim_summary.json without the trace), pairs against BASE's same folder, and a
-    second run skips every step whose kept result exists (only the pairings run again)."""
+    """eval_export's five steps with a stand-in for its subprocesses: each command 'writes' what the real
+    one would; each step then removes the outputs the layout drops (trajectories.npz, gap.json and the
+    plots, sim2sim.json) and nothing else (a note beside them stays), writes the summaries (gap.json's
+    meta and comparison; sim2sim.json without the trace), and pairs against BASE's folder at
+    --base-tag with the script each needs (n128 and n1000 by turn, n1000 also by friction); BASE is
+    left as it was. A second run skips every step (only the pairings run again); a failing command
+    stops the run with 1 and leaves its folder as it is."""
     ee = _load("eval_export")
     run, npz = tmp_path / "run", tmp_path / "p.npz"
     run.mkdir()
     (run / "config.json").write_text("{}")
     npz.write_bytes(b"x")
     base = tmp_path / "base"
-    for f in ("sim_gap_heldout20_u1/gap_summary.json", "heldout_p2p200_s20242_u1/sim2sim_summary.json"):
-        (base / f).parent.mkdir(parents=True)
+    for f in ("robust_friction_u1/fell.npz", "eval_single_u1/metrics.json", "eval_single_n1000_u1/metrics.json",
+              "sim_gap_heldout20_u1/gap_summary.json", "heldout_p2p200_s20242_u1/sim2sim_summary.json"):
+        (base / f).parent.mkdir(parents=True, exist_ok=True)
         (base / f).write_text("{}")
-    ran = []
+    before = sorted(str(p.relative_to(base)) for p in base.rglob("*"))
+    ran, fail = [], []
 
     def fake_run(argv, log):
         ran.append(argv)
-        if "sim2sim" in argv:
+        if fail and fail[0] in " ".join(argv):
+            return 3
+        if "--out" in argv:
             d = pathlib.Path(argv[argv.index("--out") + 1])
-            d.mkdir(parents=True)
-            if "--mjx" in argv:
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "notes.md").write_text("mine")
+            if "robustness" in argv:
+                for f in ("metrics.json", "table.md", "robustness_friction.png", "trajectories.npz"):
+                    (d / f).write_text("r")
+            elif "--mjx" in argv:
                 (d / "gap.json").write_text(json.dumps({"meta": 1, "comparison": 2, "mjx": 3, "cpu": 4}))
-                (d / "gap.md").write_text("table")
-                (d / "gap.png").write_bytes(b"png")
+                for f in ("gap.md", "gap.png", "sim2sim.json", "sim2sim.png"):
+                    (d / f).write_text("g")
             else:
                 (d / "sim2sim.json").write_text(json.dumps({"commands": [], "summary": 5, "trace": [6]}))
+                (d / "sim2sim.png").write_text("p")
+        elif argv[1].endswith("pair_falls.py") and "--write-fell" in argv:
+            (pathlib.Path(argv[2]) / "fell.npz").write_text("f")
+        elif argv[1] == "-c":  # evaluate_export written by evaluate.write
+            d = pathlib.Path(argv[-1])
+            d.mkdir(parents=True)
+            (d / "metrics.json").write_text("{}")
+            (d / "table.md").write_text("t")
         return 0
 
     monkeypatch.setattr(ee, "_run", fake_run)
     out = tmp_path / "out"
     args = [str(run), str(npz), str(out), "--tag", "u2", "--base", str(base), "--base-tag", "u1",
-            "--steps", "heldout20", "heldout200"]
+            "--steps", "robust", "n128", "heldout20", "heldout200", "n1000"]
     assert ee.main(args) == 0
-    g = out / "sim_gap_heldout20_u2"
-    assert sorted(p.name for p in g.iterdir()) == ["gap.md", "gap_summary.json"]
-    assert json.loads((g / "gap_summary.json").read_text()) == {"meta": 1, "comparison": 2}
-    h = out / "heldout_p2p200_s20242_u2"
-    assert sorted(p.name for p in h.iterdir()) == ["sim2sim_summary.json"]
-    assert json.loads((h / "sim2sim_summary.json").read_text()) == {"commands": [], "summary": 5}
-    pairs = [a for a in ran if "pair_heldout.py" in a[1]]
-    assert [a[2:] for a in pairs] == [[str(base / "sim_gap_heldout20_u1/gap_summary.json"), str(g / "gap_summary.json")],
-                                      [str(base / "heldout_p2p200_s20242_u1/sim2sim_summary.json"),
-                                       str(h / "sim2sim_summary.json")]]
+    kept = {"robust_friction_u2": ["fell.npz", "metrics.json", "notes.md", "robustness_friction.png", "table.md"],
+            "eval_single_u2": ["metrics.json", "table.md"], "eval_single_n1000_u2": ["metrics.json", "table.md"],
+            "sim_gap_heldout20_u2": ["gap.md", "gap_summary.json", "notes.md"],
+            "heldout_p2p200_s20242_u2": ["notes.md", "sim2sim_summary.json"]}
+    assert {d: sorted(p.name for p in (out / d).iterdir()) for d in kept} == kept
+    assert json.loads((out / "sim_gap_heldout20_u2/gap_summary.json").read_text()) == {"meta": 1, "comparison": 2}
+    assert json.loads((out / "heldout_p2p200_s20242_u2/sim2sim_summary.json").read_text()) == {"commands": [],
+                                                                                               "summary": 5}
+    pairs = [(pathlib.Path(a[1]).name, a[2:]) for a in ran if "/pair_" in a[1] or a[1].endswith("falls_by_friction.py")]
+    bands = ["--by-turn", "0", "0.5", "1", "1.5", "inf"]
+    assert pairs == [
+        ("pair_falls.py", [str(out / "robust_friction_u2"), "--write-fell"]),
+        ("pair_falls.py", [str(base / "robust_friction_u1"), str(out / "robust_friction_u2")]),
+        ("pair_evals.py", [str(base / "eval_single_u1/metrics.json"), str(out / "eval_single_u2/metrics.json"), *bands]),
+        ("pair_heldout.py", [str(base / "sim_gap_heldout20_u1/gap_summary.json"),
+                             str(out / "sim_gap_heldout20_u2/gap_summary.json")]),
+        ("pair_heldout.py", [str(base / "heldout_p2p200_s20242_u1/sim2sim_summary.json"),
+                             str(out / "heldout_p2p200_s20242_u2/sim2sim_summary.json")]),
+        ("pair_evals.py", [str(base / "eval_single_n1000_u1/metrics.json"),
+                           str(out / "eval_single_n1000_u2/metrics.json"), *bands]),
+        ("falls_by_friction.py", [str(run.resolve()), str(out / "eval_single_n1000_u2/metrics.json")])]
+    assert sorted(str(p.relative_to(base)) for p in base.rglob("*")) == before
     ran.clear()
     assert ee.main(args) == 0
-    assert [a[1].endswith("pair_heldout.py") for a in ran] == [True, True]  # no rollout again
-    assert "exists, skipped" in capsys.readouterr().out
+    assert not [a for a in ran if "--out" in a or a[1] == "-c"]  # no evaluation again
+    assert capsys.readouterr().out.count("done, skipped") == 5
+    fail.append("heldout_p2p20.json")
+    assert ee.main([str(run), str(npz), str(tmp_path / "o2"), "--tag", "u3", "--steps", "heldout20", "n128"]) == 1
+    assert "heldout20: command failed" in capsys.readouterr().err and not (tmp_path / "o2/eval_single_u3").exists()
 
 
 def test_eval_export_refuses_bad_input_by_name(tmp_path, capsys):
     ee = _load("eval_export")
     run, npz = tmp_path / "run", tmp_path / "p.npz"
     run.mkdir()
-    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1"]) == 2
+    o = str(tmp_path / "o")
+    assert ee.main([str(run), str(npz), o, "--tag", "u1"]) == 2
     assert "run/config.json: no such file (expected RUN/config.json)" in capsys.readouterr().err
     (run / "config.json").write_text("{}")
     npz.write_bytes(b"x")
-    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1", "--steps", "n128", "nope"]) == 2
+    assert ee.main([str(run), str(npz), o, "--tag", "u1", "--steps", "n128", "nope"]) == 2
     assert "--steps: unknown ['nope']" in capsys.readouterr().err
-    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1", "--base", str(tmp_path)]) == 2
-    assert "robust_friction_u1: no such file or folder (the robust step's base)" in capsys.readouterr().err
-    assert ee.main([str(run), str(npz), str(tmp_path / "o"), "--tag", "u1", "--pair", "n5=x"]) == 2
-    assert "--pair: unknown step ['n5']" in capsys.readouterr().err
+    assert ee.main([str(run), str(npz), o, "--tag", "u1", "--base", str(tmp_path)]) == 2
+    assert "robust_friction_u1: not a robustness folder with fell.npz" in capsys.readouterr().err
+    (tmp_path / "b" / "eval_single_u1").mkdir(parents=True)  # a folder without its metrics.json
+    assert ee.main([str(run), str(npz), o, "--tag", "u1", "--steps", "n128", "--pair", f"n128={tmp_path / 'b' / 'eval_single_u1'}"]) == 2
+    assert "eval_single_u1/metrics.json: not a metrics.json (the n128 step's base)" in capsys.readouterr().err
+    assert ee.main([str(run), str(npz), o, "--tag", "u1", "--steps", "n128", "--pair", "n1000=x"]) == 2
+    assert "--pair: step ['n1000'] is not among --steps ['n128']" in capsys.readouterr().err
+    assert ee.main([str(run), str(npz), o, "--tag", "u1", "--pair", "n128"]) == 2
+    assert "--pair: expected STEP=PATH" in capsys.readouterr().err
+    assert ee.main([str(run), str(npz), o, "--tag", "u1", "--base-tag", "u0"]) == 2
+    assert "--base-tag: given without --base" in capsys.readouterr().err
+    (tmp_path / "b" / "eval_single_u1" / "metrics.json").write_text("{}")
+    assert ee.main([str(run), str(npz), str(tmp_path / "b"), "--tag", "u1", "--steps", "n128", "--base",
+                    str(tmp_path / "b")]) == 2
+    assert "OUT's folder is the base's" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # nothing written
+    (tmp_path / "gap.json").write_text(json.dumps({"meta": 1}))
     with pytest.raises(ValueError, match="no \\['comparison'\\]"):
-        (tmp_path / "gap.json").write_text(json.dumps({"meta": 1}))
         ee.write_summary("gap", tmp_path)

@@ -219,16 +219,18 @@ def test_paired_pooled_pools_the_matched_groups_and_counts_every_paired_robots_f
 
 
 def test_paired_by_turn_splits_the_pooled_differences_by_commanded_turn():
-    """Five robots turning 0.1, 0.4, 0.6, 0.9 and 1.0 rad; base's fourth fell, so it is left out. With
-    bands [0, 0.5) and [0.5, 1.0] (the last closed, so 1.0 is in it) the heading differences are
-    +0.1, +0.3 (mean 0.2, se std 0.1414 / sqrt 2 = 0.1) and -0.2, 0.0 (mean -0.1, se 0.1); the
-    position differences 0.05 each in the first band. With a third edge at 2.0 the 1.0-rad robot moves
-    to the last band, leaving one robot in [0.5, 1.0) and one in [1.0, 2.0]: NaN for both."""
+    """Six robots turning 0.1, -0.4, 0.6, -0.9, 1.0 and 0.2 rad (the bands take |dyaw|); base's fourth
+    fell and the other's sixth, so both are left out. With bands [0, 0.5) and [0.5, 1.0] (the last
+    closed, so 1.0 is in it) the heading differences are +0.1, +0.3 (mean 0.2, se std 0.1414 / sqrt 2 =
+    0.1) and -0.2, 0.0 (mean -0.1, se 0.1); the position differences 0.05 each in the first band. With a
+    third edge at 2.0 the 1.0-rad robot moves to the last band, leaving one robot in [0.5, 1.0) and one
+    in [1.0, 2.0]: NaN for both."""
     def grp(pos, head, fell):
-        return dict(displacement=[[0.3, 0.0, y] for y in (0.1, 0.4, 0.6, 0.9, 1.0)], pos_err=pos,
+        return dict(displacement=[[0.3, 0.0, y] for y in (0.1, -0.4, 0.6, -0.9, 1.0, 0.2)], pos_err=pos,
                     heading_err=head, fell=fell)
-    evals = {"base": {"groups": {"0.9": grp([0.1] * 5, [0.2, 0.1, 0.5, 0.3, 0.4], [0, 0, 0, 1, 0])}},
-             "other": {"groups": {"0.9": grp([0.15, 0.15, 0.1, 0.1, 0.1], [0.3, 0.4, 0.3, 0.3, 0.4], [0] * 5)}}}
+    evals = {"base": {"groups": {"0.9": grp([0.1] * 6, [0.2, 0.1, 0.5, 0.3, 0.4, 0.1], [0, 0, 0, 1, 0, 0])}},
+             "other": {"groups": {"0.9": grp([0.15, 0.15, 0.1, 0.1, 0.1, 0.9], [0.3, 0.4, 0.3, 0.3, 0.4, 0.9],
+                                             [0, 0, 0, 0, 0, 1])}}}
     (lo1, hi1, n1, p1, h1), (lo2, hi2, n2, p2, h2) = sweep_report.paired_by_turn(evals, "base", [0, 0.5, 1.0])["other"]
     assert (lo1, hi1, n1, lo2, hi2, n2) == (0.0, 0.5, 2, 0.5, 1.0, 2)
     assert h1 == pytest.approx((0.2, 0.1)) and h2 == pytest.approx((-0.1, 0.1))
@@ -236,6 +238,7 @@ def test_paired_by_turn_splits_the_pooled_differences_by_commanded_turn():
     rows = sweep_report.paired_by_turn(evals, "base", [0, 0.5, 1.0, 2.0])["other"]
     assert [r[2] for r in rows] == [2, 1, 1]
     assert all(x != x for r in rows[1:] for x in (*r[3], *r[4]))  # NaN: fewer than 2 robots
+    assert [r[2] for r in sweep_report.paired_by_turn(evals, "base", [0.05, 0.5, float("inf")])["other"]] == [2, 2]
     with pytest.raises(ValueError, match="at least two increasing edges"):
         sweep_report.paired_by_turn(evals, "base", [0.5, 0.5])
 
