@@ -19,7 +19,7 @@ import pathlib
 import sys
 
 from p2p_mjx.eval_metrics import in_se
-from p2p_mjx.sweep_report import paired_by_turn, paired_pooled, paired_vs_base
+from p2p_mjx.sweep_report import check_turn_edges, paired_by_turn, paired_pooled, paired_vs_base
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,9 +29,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--by-turn", nargs="+", type=float, metavar="EDGE",
                     help="also split the pooled differences by commanded |dyaw| into these bands (rad)")
     args = ap.parse_args(argv)
-    if args.by_turn is not None and (len(args.by_turn) < 2 or any(b <= a for a, b in zip(args.by_turn, args.by_turn[1:]))):
-        print(f"--by-turn: expected at least two increasing edges (rad), got {args.by_turn}", file=sys.stderr)
-        return 2
+    if args.by_turn is not None:
+        try:
+            check_turn_edges(args.by_turn)
+        except ValueError as e:
+            print(f"--by-turn: {e}", file=sys.stderr)
+            return 2
     argv = [args.base, *args.others]
     evals = {}
     for p in argv:

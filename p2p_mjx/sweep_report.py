@@ -136,21 +136,35 @@ def paired_vs_base(evals: dict, base: str) -> dict:
     return out
 
 
+def _pooled(evals: dict, base: str):
+    """(name, its groups matched with base's, {key: (other's, base's) arrays concatenated over them}) for
+    pos_err, heading_err and fell, each variant with at least one matched group."""
+    bg = evals.get(base, {}).get("groups", {})
+    for name, e in evals.items():
+        if name == base:
+            continue
+        matched = list(_matched_groups(e, bg))
+        if matched:
+            yield name, matched, {k: (np.concatenate([g[k] for _, g, _ in matched]),
+                                      np.concatenate([b[k] for _, _, b in matched]))
+                                  for k in ("pos_err", "heading_err", "fell")}
+
+
+def check_turn_edges(edges) -> list[float]:
+    """The turn bands' edges as floats; ValueError unless at least two, increasing."""
+    edges = [float(e) for e in edges]
+    if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])):
+        raise ValueError(f"expected at least two increasing edges (rad), got {edges}")
+    return edges
+
+
 def paired_pooled(evals: dict, base: str) -> dict:
     """name -> the paired differences pooled over every group paired with base (as `paired_vs_base`):
     {"groups", "n_stood", "pos": (mean, se), "heading": (mean, se)} over the robots that stood in both,
     and {"n", "fell", "fell_base", "falls": (other's falls - base's, its standard error)} over every
     paired robot, the standard error of a sum of per-robot differences being sample std x sqrt(n)."""
     out = {}
-    bg = evals.get(base, {}).get("groups", {})
-    for name, e in evals.items():
-        if name == base:
-            continue
-        matched = list(_matched_groups(e, bg))
-        if not matched:
-            continue
-        cat = {k: (np.concatenate([g[k] for _, g, _ in matched]), np.concatenate([b[k] for _, _, b in matched]))
-               for k in ("pos_err", "heading_err", "fell")}
+    for name, matched, cat in _pooled(evals, base):
         fo, fb = cat["fell"]
         stood = (fo == 0) & (fb == 0)
         dfell = fo - fb
@@ -172,21 +186,11 @@ def paired_by_turn(evals: dict, base: str, edges) -> dict:
     robots outside [edges[0], edges[-1]] are left out), e.g. to see where along the turns a heading is
     lost (the turn grows with the move's duration, so a band mixes durations unevenly). A band with
     fewer than 2 robots gets NaNs."""
-    edges = [float(e) for e in edges]
-    if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])):
-        raise ValueError(f"turn bands: expected at least two increasing edges (rad), got {edges}")
+    edges = check_turn_edges(edges)
     out = {}
-    bg = evals.get(base, {}).get("groups", {})
     nan = (float("nan"), float("nan"))
-    for name, e in evals.items():
-        if name == base:
-            continue
-        matched = list(_matched_groups(e, bg))
-        if not matched:
-            continue
+    for name, matched, cat in _pooled(evals, base):
         turn = np.abs(np.concatenate([g["displacement"][:, 2] for _, g, _ in matched]))
-        cat = {k: (np.concatenate([g[k] for _, g, _ in matched]), np.concatenate([b[k] for _, _, b in matched]))
-               for k in ("pos_err", "heading_err", "fell")}
         stood = (cat["fell"][0] == 0) & (cat["fell"][1] == 0)
         rows = []
         for i, (lo, hi) in enumerate(zip(edges, edges[1:])):
