@@ -42,6 +42,13 @@ FOLDERS = {"robust": "robust_friction_{}", "n128": "eval_single_{}", "n1000": "e
            "heldout20": "sim_gap_heldout20_{}", "heldout200": "heldout_p2p200_s20242_{}"}
 
 
+def _rel(p) -> str:
+    """p relative to the repository root where it lies under it (the commands run from there, and the
+    paths they record in the committed outputs stay machine-independent); else absolute."""
+    p = pathlib.Path(p).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+
 # (no `from __future__ import annotations` in this file: string annotations would make the dataclass
 # look its module up in sys.modules, which a file loaded by path, as the tests do, is not in)
 @dataclasses.dataclass(frozen=True)
@@ -55,22 +62,21 @@ class Step:
     pair_file: str           # what the pairing script reads in a folder ('' = the folder itself)
 
     def pair_commands(self, base_path: pathlib.Path, out_dir: pathlib.Path, run: str) -> list[list[str]]:
-        py = sys.executable
-        other = out_dir / self.folder / self.pair_file
+        py, base, other = sys.executable, _rel(base_path), _rel(out_dir / self.folder / self.pair_file)
         if self.name == "robust":
-            return [[py, str(ROOT / "experiments/pair_falls.py"), str(base_path), str(other)]]
+            return [[py, "experiments/pair_falls.py", base, other]]
         if self.name in ("n128", "n1000"):
-            cmds = [[py, str(ROOT / "experiments/pair_evals.py"), str(base_path), str(other), "--by-turn", *TURN_BANDS]]
+            cmds = [[py, "experiments/pair_evals.py", base, other, "--by-turn", *TURN_BANDS]]
             if self.name == "n1000":
-                cmds.append([py, str(ROOT / "experiments/falls_by_friction.py"), run, str(other)])
+                cmds.append([py, "experiments/falls_by_friction.py", _rel(run), other])
             return cmds
-        return [[py, str(ROOT / "experiments/pair_heldout.py"), str(base_path), str(other)]]
+        return [[py, "experiments/pair_heldout.py", base, other]]
 
 
 def _eval_single(run: str, npz: str, n: int, out: pathlib.Path) -> list[str]:
     code = ("import sys; from p2p_mjx import evaluate, sweep; "
             "evaluate.write(sweep.evaluate_export(sys.argv[1], sys.argv[2], n_per_group=int(sys.argv[3])), sys.argv[4])")
-    return [sys.executable, "-c", code, run, npz, str(n), str(out)]
+    return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), _rel(out)]
 
 
 def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -> list[Step]:
@@ -79,28 +85,28 @@ def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -
     if unknown:
         raise ValueError(f"--steps: unknown {unknown}; expected some of {list(STEPS)}")
     cli = [sys.executable, "-m", "p2p_mjx.cli"]
-    cmd_dir = ROOT / "experiments/commands"
+    cmd_dir, pol = "experiments/commands", _rel(npz)
     sim_out = ("sim2sim.json", "sim2sim.png")
 
     def make(name: str) -> Step:
         f = FOLDERS[name].format(tag)
         if name == "robust":
             return Step(name, f, (
-                [*cli, "eval", "robustness", "--policy", npz, "--friction", "0.1", "0.15", "0.2", "0.3", "--n", "250",
-                 "--robust-duration", "3.6", "--seed", "0", "--out", str(out / f)],
-                [sys.executable, str(ROOT / "experiments/pair_falls.py"), str(out / f), "--write-fell"]),
+                [*cli, "eval", "robustness", "--policy", pol, "--friction", "0.1", "0.15", "0.2", "0.3", "--n", "250",
+                 "--robust-duration", "3.6", "--seed", "0", "--out", _rel(out / f)],
+                [sys.executable, "experiments/pair_falls.py", _rel(out / f), "--write-fell"]),
                 None, ("metrics.json", "table.md", "robustness_friction.png", "fell.npz"), ("trajectories.npz",), "")
         if name in ("n128", "n1000"):
             return Step(name, f, (_eval_single(run, npz, 128 if name == "n128" else 1000, out / f),), None,
                         ("metrics.json", "table.md"), (), "metrics.json")
         if name == "heldout20":
             return Step(name, f, (
-                [*cli, "sim2sim", "--policy", npz, "--commands", str(cmd_dir / "heldout_p2p20.json"), "--out",
-                 str(out / f), "--mjx"],), "gap", ("gap.md", "gap_summary.json"), ("gap.json", "gap.png", *sim_out),
+                [*cli, "sim2sim", "--policy", pol, "--commands", f"{cmd_dir}/heldout_p2p20.json", "--out",
+                 _rel(out / f), "--mjx"],), "gap", ("gap.md", "gap_summary.json"), ("gap.json", "gap.png", *sim_out),
                 "gap_summary.json")
         return Step(name, f, (
-            [*cli, "sim2sim", "--policy", npz, "--commands", str(cmd_dir / "heldout_p2p200_s20242.json"), "--out",
-             str(out / f)],), "sim2sim", ("sim2sim_summary.json",), sim_out, "sim2sim_summary.json")
+            [*cli, "sim2sim", "--policy", pol, "--commands", f"{cmd_dir}/heldout_p2p200_s20242.json", "--out",
+             _rel(out / f)],), "sim2sim", ("sim2sim_summary.json",), sim_out, "sim2sim_summary.json")
 
     return [make(s) for s in steps]
 
@@ -177,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="pair STEP against PATH instead of BASE's folder")
     ap.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = ap.parse_args(argv)
-    # absolute: the commands run from the repository root
+    # resolved here, written into the commands relative to the repository root they run from
     run, npz, out = (pathlib.Path(p).resolve() for p in (args.run, args.npz, args.out))
     for path, what in ((run / "config.json", "RUN/config.json"), (npz, "NPZ")):
         if not path.is_file():

@@ -627,6 +627,26 @@ def test_eval_export_runs_the_plan_keeps_the_layout_and_skips_what_is_done(tmp_p
     assert "heldout20: command failed" in capsys.readouterr().err and not (tmp_path / "o2/eval_single_u3").exists()
 
 
+def test_eval_export_writes_repository_paths_relative(tmp_path):
+    """The commands run from the repository root, so paths under it go into them (and so into the
+    committed outputs' recorded commands and scripts) relative to it; paths elsewhere stay absolute."""
+    ee = _load("eval_export")
+    root = ee.ROOT
+    assert ee._rel(root / "docs/data/x") == "docs/data/x"
+    assert ee._rel(tmp_path / "p.npz") == str(tmp_path / "p.npz")
+    steps = ee.plan(str(root / "runs/r"), str(tmp_path / "p.npz"), root / "docs/data/d", "u1",
+                    ("robust", "heldout200", "n1000"))
+    robust, held, n1000 = (list(s.commands[0]) for s in steps)
+    assert robust[robust.index("--out") + 1] == "docs/data/d/robust_friction_u1"
+    assert robust[robust.index("--policy") + 1] == str(tmp_path / "p.npz")
+    assert held[held.index("--commands") + 1] == "experiments/commands/heldout_p2p200_s20242.json"
+    assert n1000[-4:] == ["runs/r", str(tmp_path / "p.npz"), "1000", "docs/data/d/eval_single_n1000_u1"]
+    pair = steps[2].pair_commands(root / "docs/data/b/eval_single_n1000_u0/metrics.json", root / "docs/data/d",
+                                  str(root / "runs/r"))
+    assert [c[1:3] for c in pair] == [["experiments/pair_evals.py", "docs/data/b/eval_single_n1000_u0/metrics.json"],
+                                      ["experiments/falls_by_friction.py", "runs/r"]]
+
+
 def test_eval_export_refuses_bad_input_by_name(tmp_path, capsys):
     ee = _load("eval_export")
     run, npz = tmp_path / "run", tmp_path / "p.npz"
