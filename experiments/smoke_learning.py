@@ -8,7 +8,7 @@ for one episode each with the untrained and with the trained policy on the same 
 (`ppo.make_episode_returns`, one PRNG key per eval key) and print both means, their ratio and the paired
 difference with its standard error, and the PPO KL of the first three updates (the normalizer's first fits
 move an untrained Brax-initialized policy's output far: KL >> desired_kl). The compiled train step and evaluation are shared by all seeds.
-tests/test_ppo.py::test_smoke_config_learns_on_the_real_env is seed 0, eval key 7 of the default call.
+tests/test_ppo.py::test_smoke_config_learns_on_the_real_env is seed 2, eval key 7 of the default call.
 """
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ import numpy as np
 
 from p2p_mjx import ppo
 from p2p_mjx.config import load_gin
+from p2p_mjx.eval_cli import host_cpu
 from p2p_mjx.eval_metrics import paired_diff
 from p2p_mjx.fileio import write_text_atomic
 from p2p_mjx.train import make_env, train
@@ -102,7 +103,8 @@ def main(argv=None) -> list[dict]:
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         meta = {"gin": a.gin, "gin_param": a.gin_param, "robots": a.robots, "episode_steps": steps,
-                "jax_backend": jax.default_backend(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+                "jax_backend": jax.default_backend(), "cpu": host_cpu(),  # XLA's CPU codegen moves the result
+                "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
         write_text_atomic(a.out, json.dumps({"meta": meta, "rows": rows}, indent=1))
     return rows
 
