@@ -22,8 +22,9 @@ only read BASE:
 
 A step whose kept files all exist is skipped, so a run stopped halfway is continued by the same command.
 `--pair STEP=PATH` pairs that step against PATH instead (the file the pairing script reads, or the
-folder holding it). Every command and its output also go to OUT/eval_export_<tag>.log (the results'
-provenance: commit it with them or delete it).
+folder holding it). Every command and its output, and each step's wall-clock, also go to
+OUT/eval_export_<tag>.log (the results' provenance: commit it with them or delete it). Paths under the
+repository go into the commands relative to it (they run from its root), others absolute.
 """
 import argparse
 import dataclasses
@@ -149,6 +150,12 @@ def _run(argv, log) -> int:
     return p.wait()
 
 
+def _note(line: str, log) -> None:
+    print(line, flush=True)
+    log.write(line + "\n")
+    log.flush()
+
+
 def _bases(steps, overrides: dict, base: str | None, base_tag: str) -> dict:
     """step name -> the path its pairing reads; ValueError naming a missing or unusable one."""
     out = {}
@@ -225,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             folder = out / s.folder
             if all((folder / f).is_file() for f in s.keep):
                 drop_outputs(folder, s.drop)  # in case a run stopped between the summary and the removal
-                print(f"# {s.name}: {folder} done, skipped", flush=True)
+                _note(f"# {s.name}: {_rel(folder)} done, skipped", log)
             else:
                 t0 = time.time()
                 for c in s.commands:
@@ -235,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
                 if s.summary:
                     write_summary(s.summary, folder)
                 drop_outputs(folder, s.drop)
-                print(f"# {s.name}: {time.time() - t0:.0f} s", flush=True)
+                _note(f"# {s.name}: {time.time() - t0:.0f} s", log)  # the step's wall-clock, kept with its outputs
             for c in s.pair_commands(bases[s.name], out, str(run)) if s.name in bases else []:
                 if _run(c, log) != 0:
                     print(f"{s.name}: pairing failed", file=sys.stderr)

@@ -618,10 +618,13 @@ def test_eval_export_runs_the_plan_keeps_the_layout_and_skips_what_is_done(tmp_p
                            str(out / "eval_single_n1000_u2/metrics.json"), *bands]),
         ("falls_by_friction.py", [str(run.resolve()), str(out / "eval_single_n1000_u2/metrics.json")])]
     assert sorted(str(p.relative_to(base)) for p in base.rglob("*")) == before
+    log = out / "eval_export_u2.log"  # each step's wall-clock is kept with the outputs
+    assert [ln.split(":")[0] for ln in log.read_text().splitlines() if ln.endswith(" s")] == [
+        "# robust", "# n128", "# heldout20", "# heldout200", "# n1000"]
     ran.clear()
     assert ee.main(args) == 0
     assert not [a for a in ran if "--out" in a or a[1] == "-c"]  # no evaluation again
-    assert capsys.readouterr().out.count("done, skipped") == 5
+    assert capsys.readouterr().out.count("done, skipped") == 5 == log.read_text().count("done, skipped")
     fail.append("heldout_p2p20.json")
     assert ee.main([str(run), str(npz), str(tmp_path / "o2"), "--tag", "u3", "--steps", "heldout20", "n128"]) == 1
     assert "heldout20: command failed" in capsys.readouterr().err and not (tmp_path / "o2/eval_single_u3").exists()
