@@ -102,7 +102,9 @@ def main(argv=None) -> list[dict]:
                   f"({time.time() - t0:.0f} s)", flush=True)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"gin": a.gin, "gin_param": a.gin_param, "robots": a.robots, "episode_steps": steps,
+        gin = [str(pathlib.Path(g).resolve().relative_to(ROOT)) if pathlib.Path(g).resolve().is_relative_to(ROOT)
+               else g for g in a.gin]  # machine-independent where it can be
+        meta = {"gin": gin, "gin_param": a.gin_param, "robots": a.robots, "episode_steps": steps,
                 "jax_backend": jax.default_backend(), "cpu": host_cpu(),  # XLA's CPU codegen moves the result
                 "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
         write_text_atomic(a.out, json.dumps({"meta": meta, "rows": rows}, indent=1))
