@@ -231,8 +231,8 @@ def test_smoke_config_learns_on_the_real_env():
     (seed 1), 1.34/1.36 (seed 2); on an AMD EPYC with AVX-512 (2026-12-24) 0.99/0.94, 1.02/1.07 and
     1.34/1.45 (seeds 3 and 4: 1.29/1.43, 1.07/1.12), so seed 0, the one tested until then, fails there.
     With smoke.gin's earlier entropy bonus and learning rate (0.01, 3e-4) the same seeds gave 0.63-0.97
-    (2026-12-17), with Brax's output-layer init 0.73-0.87 (`python experiments/smoke_learning.py`; docs/BENCHMARKS.md, "The smoke run learns"
-    and "The smoke run's seed 0 on an AVX-512 CPU")."""
+    (2026-12-17), with Brax's output-layer init 0.73-0.87 (`python experiments/smoke_learning.py`;
+    docs/BENCHMARKS.md, "The smoke run learns" and "The smoke run's seed 0 on an AVX-512 CPU")."""
     env_cfg, ppo_cfg = smoke_cfgs()
     ppo_cfg = dataclasses.replace(ppo_cfg, seed=2)
     env, mesh = smoke_env(), ppo.make_mesh()
