@@ -35,6 +35,8 @@ import subprocess
 import sys
 import time
 
+from p2p_mjx.fileio import repo_relative, write_text_atomic
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STEPS = ("robust", "n128", "heldout20", "heldout200", "n1000")
 DEFAULT_STEPS = ("robust", "n128", "heldout20", "heldout200")
@@ -43,11 +45,7 @@ FOLDERS = {"robust": "robust_friction_{}", "n128": "eval_single_{}", "n1000": "e
            "heldout20": "sim_gap_heldout20_{}", "heldout200": "heldout_p2p200_s20242_{}"}
 
 
-def _rel(p) -> str:
-    """p relative to the repository root where it lies under it (the commands run from there, and the
-    paths they record in the committed outputs stay machine-independent); else absolute."""
-    p = pathlib.Path(p).resolve()
-    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+_rel = repo_relative  # the commands run from the repository root (ROOT)
 
 
 # (no `from __future__ import annotations` in this file: string annotations would make the dataclass
@@ -115,7 +113,6 @@ def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -
 def write_summary(kind: str, folder: pathlib.Path) -> pathlib.Path:
     """gap: gap.json's `meta` and `comparison` -> gap_summary.json; sim2sim: sim2sim.json without its
     `trace` -> sim2sim_summary.json (what experiments/pair_heldout.py reads, without the per-step data)."""
-    from p2p_mjx.fileio import write_text_atomic
     src = folder / ("gap.json" if kind == "gap" else "sim2sim.json")
     d = json.loads(src.read_text())
     if kind == "gap":

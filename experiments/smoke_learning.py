@@ -26,7 +26,7 @@ from p2p_mjx import ppo
 from p2p_mjx.config import load_gin
 from p2p_mjx.eval_cli import host_cpu
 from p2p_mjx.eval_metrics import paired_diff
-from p2p_mjx.fileio import write_text_atomic
+from p2p_mjx.fileio import repo_relative, write_text_atomic
 from p2p_mjx.train import make_env, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -102,9 +102,7 @@ def main(argv=None) -> list[dict]:
                   f"({time.time() - t0:.0f} s)", flush=True)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        gin = [str(pathlib.Path(g).resolve().relative_to(ROOT)) if pathlib.Path(g).resolve().is_relative_to(ROOT)
-               else g for g in a.gin]  # machine-independent where it can be
-        meta = {"gin": gin, "gin_param": a.gin_param, "robots": a.robots, "episode_steps": steps,
+        meta = {"gin": [repo_relative(g) for g in a.gin], "gin_param": a.gin_param, "robots": a.robots, "episode_steps": steps,
                 "jax_backend": jax.default_backend(), "cpu": host_cpu(),  # XLA's CPU codegen moves the result
                 "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
         write_text_atomic(a.out, json.dumps({"meta": meta, "rows": rows}, indent=1))
