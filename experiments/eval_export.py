@@ -1,7 +1,7 @@
 """Evaluate one exported policy by the CPU protocols a GPU plan asks for, into the docs/data layout.
 
     python experiments/eval_export.py RUN NPZ OUT --tag u3644 [--base DIR [--base-tag u3644]]
-        [--steps robust n128 heldout20 heldout200 n1000] [--pair STEP=PATH ...] [--dry-run]
+        [--steps robust n128 heldout20 heldout200 n1000 n1000s1] [--pair STEP=PATH ...] [--dry-run]
 
 RUN is the unpacked run directory and NPZ its export. The 128- and 1000-robot evaluations draw their
 robots from RUN's env config (every protocol resets the training's slippery-floor share to 0); the
@@ -15,6 +15,9 @@ only read BASE:
 - n128 / n1000: `sweep.evaluate_export(RUN, NPZ, n_per_group=128 / 1000)` -> `eval_single_<tag>/` /
   `eval_single_n1000_<tag>/`, paired with `--by-turn 0 0.5 1 1.5 inf`; n1000 also printed by friction
   (`falls_by_friction.py`, the new evaluation alone);
+- n1000s1: the same at seed 1 (other moves, other randomized robots) -> `eval_single_n1000_seed1_<tag>/`,
+  paired as n1000: the fresh draw on which an export picked from several at seed 0 is confirmed (pair
+  it with `--pair n1000s1=PATH` where BASE has no seed-1 folder);
 - heldout20: `p2p-mjx sim2sim --commands experiments/commands/heldout_p2p20.json --mjx` ->
   `sim_gap_heldout20_<tag>/` (`gap.md`, `gap_summary.json`: `gap.json`'s `meta` and `comparison`);
 - heldout200: `p2p-mjx sim2sim --commands experiments/commands/heldout_p2p200_s20242.json` ->
@@ -38,10 +41,11 @@ import time
 from p2p_mjx.fileio import repo_relative, write_text_atomic
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-STEPS = ("robust", "n128", "heldout20", "heldout200", "n1000")
+STEPS = ("robust", "n128", "heldout20", "heldout200", "n1000", "n1000s1")
 DEFAULT_STEPS = ("robust", "n128", "heldout20", "heldout200")
 TURN_BANDS = ("0", "0.5", "1", "1.5", "inf")
 FOLDERS = {"robust": "robust_friction_{}", "n128": "eval_single_{}", "n1000": "eval_single_n1000_{}",
+           "n1000s1": "eval_single_n1000_seed1_{}",
            "heldout20": "sim_gap_heldout20_{}", "heldout200": "heldout_p2p200_s20242_{}"}
 
 
@@ -64,18 +68,22 @@ class Step:
         py, base, other = sys.executable, _rel(base_path), _rel(out_dir / self.folder / self.pair_file)
         if self.name == "robust":
             return [[py, "experiments/pair_falls.py", base, other]]
-        if self.name in ("n128", "n1000"):
+        if self.name in ("n128", "n1000", "n1000s1"):
             cmds = [[py, "experiments/pair_evals.py", base, other, "--by-turn", *TURN_BANDS]]
-            if self.name == "n1000":
+            if self.name != "n128":
                 cmds.append([py, "experiments/falls_by_friction.py", _rel(run), other])
             return cmds
         return [[py, "experiments/pair_heldout.py", base, other]]
 
 
-def _eval_single(run: str, npz: str, n: int, out: pathlib.Path) -> list[str]:
-    code = ("import sys; from p2p_mjx import evaluate, sweep; "
-            "evaluate.write(sweep.evaluate_export(sys.argv[1], sys.argv[2], n_per_group=int(sys.argv[3])), sys.argv[4])")
-    return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), _rel(out)]
+def _eval_single(run: str, npz: str, n: int, out: pathlib.Path, seed: int = 0) -> list[str]:
+    if seed == 0:  # the command earlier outputs recorded, unchanged
+        code = ("import sys; from p2p_mjx import evaluate, sweep; "
+                "evaluate.write(sweep.evaluate_export(sys.argv[1], sys.argv[2], n_per_group=int(sys.argv[3])), sys.argv[4])")
+        return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), _rel(out)]
+    code = ("import sys; from p2p_mjx import evaluate, sweep; evaluate.write(sweep.evaluate_export(sys.argv[1], "
+            "sys.argv[2], n_per_group=int(sys.argv[3]), seed=int(sys.argv[4])), sys.argv[5])")
+    return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), str(seed), _rel(out)]
 
 
 def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -> list[Step]:
@@ -95,8 +103,9 @@ def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -
                  "--robust-duration", "3.6", "--seed", "0", "--out", _rel(out / f)],
                 [sys.executable, "experiments/pair_falls.py", _rel(out / f), "--write-fell"]),
                 None, ("metrics.json", "table.md", "robustness_friction.png", "fell.npz"), ("trajectories.npz",), "")
-        if name in ("n128", "n1000"):
-            return Step(name, f, (_eval_single(run, npz, 128 if name == "n128" else 1000, out / f),), None,
+        if name in ("n128", "n1000", "n1000s1"):
+            return Step(name, f, (_eval_single(run, npz, 128 if name == "n128" else 1000, out / f,
+                                                seed=1 if name == "n1000s1" else 0),), None,
                         ("metrics.json", "table.md"), (), "metrics.json")
         if name == "heldout20":
             return Step(name, f, (

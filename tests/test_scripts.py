@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -648,6 +649,29 @@ def test_eval_export_writes_repository_paths_relative(tmp_path):
                                   str(root / "runs/r"))
     assert [c[1:3] for c in pair] == [["experiments/pair_evals.py", "docs/data/b/eval_single_n1000_u0/metrics.json"],
                                       ["experiments/falls_by_friction.py", "runs/r"]]
+
+
+def test_eval_export_seed1_step_evaluates_a_fresh_draw_and_pairs_as_n1000(tmp_path, monkeypatch):
+    """n1000s1 (the fresh draw a pick is confirmed on): its own folder, 1000 robots at seed 1 (its -c code
+    run in-process with the evaluation stubbed: evaluate_export gets seed=1, the result goes to the
+    folder), paired by turn and by friction as n1000; n1000's code asks for no seed, the default 0."""
+    ee = _load("eval_export")
+    root, pol = ee.ROOT, str(tmp_path / "p.npz")
+    seed1, seed0 = ee.plan(str(root / "runs/r"), pol, root / "docs/data/d", "u5", ("n1000s1", "n1000"))
+    assert seed1.folder == "eval_single_n1000_seed1_u5"
+    from p2p_mjx import evaluate, sweep
+    for step, seed in ((seed1, 1), (seed0, 0)):
+        calls, cmd = [], list(step.commands[0])
+        monkeypatch.setattr(sweep, "evaluate_export",
+                            lambda run, npz, n_per_group, seed=0: calls.append((run, npz, n_per_group, seed)) or "R")
+        monkeypatch.setattr(evaluate, "write", lambda res, out: calls.append((res, out)))
+        monkeypatch.setattr(sys, "argv", ["-c", *cmd[3:]])
+        exec(cmd[2], {})
+        assert calls == [("runs/r", pol, 1000, seed), ("R", f"docs/data/d/{step.folder}")]
+    pair = seed1.pair_commands(root / "docs/data/b/shipped/metrics.json", root / "docs/data/d", str(root / "runs/r"))
+    assert [c[1:4] for c in pair] == [
+        ["experiments/pair_evals.py", "docs/data/b/shipped/metrics.json", "docs/data/d/eval_single_n1000_seed1_u5/metrics.json"],
+        ["experiments/falls_by_friction.py", "runs/r", "docs/data/d/eval_single_n1000_seed1_u5/metrics.json"]]
 
 
 def test_eval_export_refuses_bad_input_by_name(tmp_path, capsys):
