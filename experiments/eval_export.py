@@ -77,13 +77,9 @@ class Step:
 
 
 def _eval_single(run: str, npz: str, n: int, out: pathlib.Path, seed: int = 0) -> list[str]:
-    if seed == 0:  # the command earlier outputs recorded, unchanged
-        code = ("import sys; from p2p_mjx import evaluate, sweep; "
-                "evaluate.write(sweep.evaluate_export(sys.argv[1], sys.argv[2], n_per_group=int(sys.argv[3])), sys.argv[4])")
-        return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), _rel(out)]
     code = ("import sys; from p2p_mjx import evaluate, sweep; evaluate.write(sweep.evaluate_export(sys.argv[1], "
-            "sys.argv[2], n_per_group=int(sys.argv[3]), seed=int(sys.argv[4])), sys.argv[5])")
-    return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), str(seed), _rel(out)]
+            f"sys.argv[2], n_per_group=int(sys.argv[3]), seed={int(seed)}), sys.argv[4])")
+    return [sys.executable, "-c", code, _rel(run), _rel(npz), str(n), _rel(out)]
 
 
 def plan(run: str, npz: str, out: pathlib.Path, tag: str, steps=DEFAULT_STEPS) -> list[Step]:

@@ -654,7 +654,7 @@ def test_eval_export_writes_repository_paths_relative(tmp_path):
 def test_eval_export_seed1_step_evaluates_a_fresh_draw_and_pairs_as_n1000(tmp_path, monkeypatch):
     """n1000s1 (the fresh draw a pick is confirmed on): its own folder, 1000 robots at seed 1 (its -c code
     run in-process with the evaluation stubbed: evaluate_export gets seed=1, the result goes to the
-    folder), paired by turn and by friction as n1000; n1000's code asks for no seed, the default 0."""
+    folder), paired by turn and by friction as n1000; n1000's code asks for seed 0."""
     ee = _load("eval_export")
     root, pol = ee.ROOT, str(tmp_path / "p.npz")
     seed1, seed0 = ee.plan(str(root / "runs/r"), pol, root / "docs/data/d", "u5", ("n1000s1", "n1000"))
