@@ -142,8 +142,7 @@ def drop_outputs(folder: pathlib.Path, drop) -> list[str]:
 
 
 def _run(argv, log) -> int:
-    print("$", shlex.join(argv), flush=True)
-    log.write("$ " + shlex.join(argv) + "\n")
+    _note("$ " + shlex.join(argv), log)
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     for line in p.stdout:
         sys.stdout.write(line)

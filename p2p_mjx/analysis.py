@@ -22,6 +22,7 @@ import numpy as np
 
 from p2p_mjx import rewards
 from p2p_mjx.config import PPOConfig
+from p2p_mjx.fileio import REPO_ROOT
 
 
 # ---------------------------------------------------------------------------------- policies
@@ -269,7 +270,7 @@ def results_table(evals: dict) -> str:
 # ---------------------------------------------------------------------------------- configs
 def repo_root() -> pathlib.Path:
     """The checkout this package runs from (experiments/ and robot_xml/ live there)."""
-    return pathlib.Path(__file__).resolve().parent.parent
+    return REPO_ROOT
 
 
 def deterministic(env_cfg):
