@@ -1,13 +1,15 @@
 """Per-move paired differences between held-out rollouts of different policies on one command script.
 
-    python experiments/pair_heldout.py BASE/gap_summary.json OTHER/gap_summary.json [MORE ...]
+    python experiments/pair_heldout.py BASE/gap_summary.json OTHER/gap_summary.json [MORE ...] [--prefix]
 
 Each file is the `gap.json` (or `gap_summary.json`, the same without trajectories) of `p2p-mjx sim2sim
 --commands SCRIPT --mjx`, or the `sim2sim.json` of any run (or a copy without its `trace`). Every OTHER
 is paired against BASE move by move on the CPU rollout's final position error (|(x, y)|) and heading
 error, over the whole script and per duration; the files must hold the same moves (name, displacement,
 duration) in the same order, so a rollout that fell (its later moves unscored) pairs only with one that
-fell at the same move.
+fell at the same move. With `--prefix`, a rollout that fell is paired with the other on the moves both
+scored (the shorter list of moves must begin the longer one): a fallen policy's tracking, compared on
+the moves before its fall, and said so in the output.
 """
 from __future__ import annotations
 
@@ -42,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("base", help="gap.json / gap_summary.json / sim2sim.json every other is paired against")
     ap.add_argument("others", nargs="+", help="files of the same script (either kind)")
+    ap.add_argument("--prefix", action="store_true",
+                    help="pair on the moves both scored when one rollout fell (one list must begin the other)")
     args = ap.parse_args(argv)
     try:
         runs = {p: move_errors(json.loads(pathlib.Path(p).read_text()), p) for p in [args.base, *args.others]}
@@ -53,15 +57,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"paired against {args.base} (difference = other - base, CPU rollout; standard error in brackets)")
     for p in args.others:
         m, pos, head = runs[p]
-        if m != moves:
+        n = min(len(m), len(moves)) if args.prefix else len(moves)
+        if m[:n] != moves[:n] or (not args.prefix and m != moves):
             print(f"{p}: not the same moves as {args.base}", file=sys.stderr)
             return 2
-        (dp, sp), (dh, sh) = paired(pos - pos0), paired(head - head0)
-        print(f"{p}\n  all {len(m)} moves: position {dp:+.3f} ({sp:.3f}) m, heading {dh:+.3f} ({sh:.3f}) rad")
-        for T in sorted(set(dur)):
-            g = dur == T
-            print(f"  {T:.1f} s, {int(g.sum())} moves: position {paired((pos - pos0)[g])[0]:+.3f} m, "
-                  f"heading {paired((head - head0)[g])[0]:+.3f} rad")
+        scope = f"all {n} moves" if len(m) == len(moves) else f"first {n} moves (of {max(len(m), len(moves))})"
+        dp_all, dh_all = pos[:n] - pos0[:n], head[:n] - head0[:n]
+        (dp, sp), (dh, sh) = paired(dp_all), paired(dh_all)
+        print(f"{p}\n  {scope}: position {dp:+.3f} ({sp:.3f}) m, heading {dh:+.3f} ({sh:.3f}) rad")
+        for T in sorted(set(dur[:n])):
+            g = dur[:n] == T
+            print(f"  {T:.1f} s, {int(g.sum())} moves: position {paired(dp_all[g])[0]:+.3f} m, "
+                  f"heading {paired(dh_all[g])[0]:+.3f} rad")
     return 0
 
 
