@@ -8,8 +8,9 @@ is paired against BASE move by move on the CPU rollout's final position error (|
 error, over the whole script and per duration; the files must hold the same moves (name, displacement,
 duration) in the same order, so a rollout that fell (its later moves unscored) pairs only with one that
 fell at the same move. With `--prefix`, a rollout that fell is paired with the other on the moves both
-scored (the shorter list of moves must begin the longer one): a fallen policy's tracking, compared on
-the moves before its fall, and said so in the output.
+scored (the shorter list of moves must begin the longer one, the shorter rollout must have fallen, and
+at least two moves must be in common): a fallen policy's tracking, compared on the moves before its
+fall, and said so in the output.
 """
 from __future__ import annotations
 
@@ -40,6 +41,12 @@ def move_errors(gap: dict, label: str) -> tuple[list, np.ndarray, np.ndarray]:
     return moves, pos, head
 
 
+def fell_flag(gap: dict) -> bool:
+    """Whether the file's CPU rollout fell (gap.json: comparison.summary.cpu_fell; sim2sim.json: summary.fell)."""
+    summary = gap["comparison"].get("summary", {}) if "comparison" in gap else gap.get("summary", {})
+    return bool(summary.get("cpu_fell", summary.get("fell", False)))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("base", help="gap.json / gap_summary.json / sim2sim.json every other is paired against")
@@ -48,7 +55,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="pair on the moves both scored when one rollout fell (one list must begin the other)")
     args = ap.parse_args(argv)
     try:
-        runs = {p: move_errors(json.loads(pathlib.Path(p).read_text()), p) for p in [args.base, *args.others]}
+        docs = {p: json.loads(pathlib.Path(p).read_text()) for p in [args.base, *args.others]}
+        runs = {p: move_errors(d, p) for p, d in docs.items()}
+        fell = {p: fell_flag(d) for p, d in docs.items()}
     except (OSError, json.JSONDecodeError, ValueError) as e:
         print(e, file=sys.stderr)
         return 2
@@ -61,6 +70,14 @@ def main(argv: list[str] | None = None) -> int:
         if m[:n] != moves[:n] or (not args.prefix and m != moves):
             print(f"{p}: not the same moves as {args.base}", file=sys.stderr)
             return 2
+        if len(m) != len(moves):  # --prefix: the shorter list must end at its rollout's fall
+            short = p if len(m) < len(moves) else args.base
+            if not fell[short]:
+                print(f"{short}: scored fewer moves but did not fall: not the same script", file=sys.stderr)
+                return 2
+            if n < 2:
+                print(f"{short}: fell with {n} move(s) scored; --prefix needs at least 2 to pair", file=sys.stderr)
+                return 2
         scope = f"all {n} moves" if len(m) == len(moves) else f"first {n} moves (of {max(len(m), len(moves))})"
         dp_all, dh_all = pos[:n] - pos0[:n], head[:n] - head0[:n]
         (dp, sp), (dh, sh) = paired(dp_all), paired(dh_all)

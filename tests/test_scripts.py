@@ -548,27 +548,40 @@ def test_pair_heldout_prefix_pairs_a_fallen_rollout_on_the_moves_before_its_fall
     """Base scored moves a, b, c: (0.3, 0.4) -> 0.5 m, (0, 0.1) -> 0.1 m, (0, 0.3); other fell in c,
     scoring a (0.2 m) and b (0.1 m), heading 0.1, 0.3 against 0.1, 0.2. Refused without --prefix; with
     it paired on a and b: position differences -0.3 and 0, -0.150 (0.150) m, heading +0.050 (0.050) rad,
-    said to be the first 2 of 3 moves. A fallen rollout whose moves differ is still refused."""
+    said to be the first 2 of 3 moves, the same with the two files swapped (signs flipped). Still
+    refused: a rollout whose moves differ, one that scored fewer moves without falling (another script),
+    and one that fell with a single move scored (no standard error)."""
     import json
 
-    def run(errs, names=("a", "b", "c")):
+    def run(errs, names=("a", "b", "c"), fell=True):
         cmds = [{"name": n, "dx": 1.0, "dy": 0.0, "dyaw": 0.0, "duration": 0.9, "standing": False}
                 for n in names]
         for c, (x, y, h) in zip(cmds, errs):  # the moves after a fall carry no error
             c["error"] = {"x": x, "y": y, "heading": h}
-        return json.dumps({"summary": {}, "commands": cmds})
-    base, fell, odd = tmp_path / "b.json", tmp_path / "f.json", tmp_path / "x.json"
-    base.write_text(run([(0.3, 0.4, 0.1), (0.0, 0.1, -0.2), (0.0, 0.3, 0.1)]))
-    fell.write_text(run([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)]))
-    odd.write_text(run([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)], names=("a", "d", "c")))
+        return json.dumps({"summary": {"fell": fell and len(errs) < len(names)}, "commands": cmds})
+    files = {k: tmp_path / f"{k}.json" for k in ("base", "fell", "odd", "short", "one")}
+    files["base"].write_text(run([(0.3, 0.4, 0.1), (0.0, 0.1, -0.2), (0.0, 0.3, 0.1)]))
+    files["fell"].write_text(run([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)]))
+    files["odd"].write_text(run([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)], names=("a", "d", "c")))
+    files["short"].write_text(run([(0.0, 0.2, -0.1), (0.0, -0.1, 0.3)], fell=False))
+    files["one"].write_text(run([(0.0, 0.2, -0.1)]))
     script = str(EXPERIMENTS / "pair_heldout.py")
-    r = subprocess.run(["python3", script, str(base), str(fell)], capture_output=True, text=True)
+
+    def pair(a, b, *flags):
+        return subprocess.run(["python3", script, str(files[a]), str(files[b]), *flags], capture_output=True, text=True)
+    r = pair("base", "fell")
     assert r.returncode == 2 and "not the same moves" in r.stderr
-    r = subprocess.run(["python3", script, str(base), str(fell), "--prefix"], capture_output=True, text=True)
+    r = pair("base", "fell", "--prefix")
     assert r.returncode == 0, r.stderr
     assert "first 2 moves (of 3): position -0.150 (0.150) m, heading +0.050 (0.050) rad" in r.stdout
-    r = subprocess.run(["python3", script, str(base), str(odd), "--prefix"], capture_output=True, text=True)
+    r = pair("fell", "base", "--prefix")
+    assert r.returncode == 0 and "first 2 moves (of 3): position +0.150 (0.150) m, heading -0.050" in r.stdout
+    r = pair("base", "odd", "--prefix")
     assert r.returncode == 2 and "not the same moves" in r.stderr
+    r = pair("base", "short", "--prefix")
+    assert r.returncode == 2 and "did not fall" in r.stderr
+    r = pair("base", "one", "--prefix")
+    assert r.returncode == 2 and "at least 2" in r.stderr
 
 
 def test_eval_export_runs_the_plan_keeps_the_layout_and_skips_what_is_done(tmp_path, monkeypatch, capsys):
