@@ -66,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"paired against {args.base} (difference = other - base, CPU rollout; standard error in brackets)")
     for p in args.others:
         m, pos, head = runs[p]
-        n = min(len(m), len(moves)) if args.prefix else len(moves)
-        if m[:n] != moves[:n] or (not args.prefix and m != moves):
+        n = min(len(m), len(moves))
+        if m[:n] != moves[:n] or (len(m) != len(moves) and not args.prefix):
             print(f"{p}: not the same moves as {args.base}", file=sys.stderr)
             return 2
         if len(m) != len(moves):  # --prefix: the shorter list must end at its rollout's fall
