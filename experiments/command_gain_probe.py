@@ -9,12 +9,13 @@ showing it g x the displacement (the xy parts of its command observations xi0, x
 every history frame, their heading parts by --heading_gain) while the env keeps the true command:
 targets, rewards and errors stay those of the true move. For each g this prints the error when the
 move's period ends, the progress along the commanded displacement, and the mean reward per moving
-step (total and by group of terms). If a gain lowers the error *and* raises the reward, the reward
-already prefers the accurate walker and the policy sits in a local optimum; if it lowers the error
-but also the reward, the weights themselves favour the short stride. `--rescore` scores the same
-rollouts under other reward weights (each a comma-separated list of NAME=VALUE changes to the
-policy's own weights; no new rollouts) and prints each gain's reward relative to the first gain's:
-which weights would make arriving pay? A diagnostic only: an over-commanded policy is not the
+step: in total, by group of terms, and per duration group over that group's moving steps (`r`: one
+gain that brings the short moves closer may carry the long ones past their targets). If a gain lowers
+the error *and* raises the reward, the weights alone do not explain the short stride; if it lowers
+the error but also the reward, the weights themselves favour it. `--rescore` scores the same rollouts
+under other reward weights (each a comma-separated list of NAME=VALUE changes to the policy's own
+weights; no new rollouts) and prints each gain's reward relative to the first gain's, in total and
+per duration group: which weights would make arriving pay? A diagnostic only: an over-commanded policy is not the
 policy's accuracy.
 
 Moves: n per duration group (0.9, 1.8, 2.7, 3.6 s), velocities drawn from the training ranges (the
@@ -102,7 +103,10 @@ def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict
     dist = np.linalg.norm(d_cmd, axis=1)
     progress = np.sum((stop - start) * d_cmd, axis=1) / np.maximum(dist, 1e-6) ** 2
     moving = (L["standing"] < 0.5) & (np.arange(L["total"].shape[1])[None] <= end[:, None])
-    per_step = lambda x: float(np.sum(x * moving) / np.sum(moving))
+
+    def per_step(x, rows=True):  # rows: (n, 1) bool, which robots (default all)
+        return float(np.sum(x * moving * rows) / np.sum(moving * rows))
+
     groups = {"tracking": TRACKING, "gait": GAIT}
     out = {"fell": float(np.mean(L["fell"].max(axis=1) > 0.5)), "reward_total": per_step(L["total"]),
            **{f"reward_{g}": per_step(sum(L["terms"][k] for k in ks if k in L["terms"])) for g, ks in groups.items()}}
@@ -111,10 +115,11 @@ def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict
     for Tg in GROUPS:
         m = np.isclose(T, Tg)
         if not m.any():
-            out[f"{Tg}"] = {"position": np.nan, "heading": np.nan, "progress": np.nan}
+            out[f"{Tg}"] = {"position": np.nan, "heading": np.nan, "progress": np.nan, "reward": np.nan}
             continue
         out[f"{Tg}"] = {"position": float(pos_err[m].mean()), "heading": float(head_err[m].mean()),
-                        "progress": float(np.sum(progress[m] * dist[m]) / np.sum(dist[m]))}
+                        "progress": float(np.sum(progress[m] * dist[m]) / np.sum(dist[m])),
+                        "reward": per_step(L["total"], m[:, None])}  # this group's moving steps only
     return out
 
 
@@ -150,17 +155,21 @@ def main(argv=None) -> int:
         ctx = out.pop("ctx")
         L = jax.device_get(out)
         s = summarize(L, xis, T, stand)
-        for r, w in alt.items():  # the same mask as summarize's reward_total
+        for r, w in alt.items():  # scored by summarize, as the trained weights are
             L2 = {**L, "total": np.asarray(_rescore(ctx, {k: jnp.float32(v) for k, v in w.items()},
                                                     jnp.float32(env.dt))[0])}
-            rescored[r].append((g, summarize(L2, xis, T, stand)["reward_total"]))
+            rescored[r].append((g, summarize(L2, xis, T, stand)))
         per = "  ".join(f"{Tg}s {s[str(Tg)]['position']:.3f} m {s[str(Tg)]['heading']:.3f} rad "
-                        f"prog {s[str(Tg)]['progress']:.2f}" for Tg in GROUPS)
+                        f"prog {s[str(Tg)]['progress']:.2f} r {s[str(Tg)]['reward']:.4f}" for Tg in GROUPS)
         print(f"gain {g:.2f}: {per} | reward {s['reward_total']:.4f} (tracking {s['reward_tracking']:.4f}, "
               f"gait {s['reward_gait']:.4f}, other {s['reward_other']:.4f}) | fell {s['fell']:.2f}")
-    for r, rows in rescored.items():
-        r0 = rows[0][1]  # relative to the first gain's reward under the same weights
-        print(f"rescored {r}: " + "  ".join(f"gain {g:.2f} {v:.4f} ({100 * (v / r0 - 1):+.1f} %)" for g, v in rows))
+    for r, rows in rescored.items():  # relative to the first gain's reward under the same weights
+        def rel(pick):
+            r0 = pick(rows[0][1])
+            return "  ".join(f"gain {g:.2f} {pick(v):.4f} ({100 * (pick(v) / r0 - 1):+.1f} %)" for g, v in rows)
+        print(f"rescored {r}: " + rel(lambda v: v["reward_total"]))
+        for Tg in GROUPS:
+            print(f"  {Tg} s moves: " + rel(lambda v, k=str(Tg): v[k]["reward"]))
     return 0
 
 

@@ -227,6 +227,7 @@ def test_command_gain_probe_summary():
     quat[1, :, 0], quat[1, :, 3] = np.cos(np.pi / 4), np.sin(np.pi / 4)
     count = np.zeros((2, n_t)); count[:, end] = 1
     total = np.where(k[None] >= stand, np.array([[1.0], [0.5]]), 7.0)  # 7 while standing: must not count
+    total[:, end + 1:] = 3.0  # after the period's end: must not count either
     L = {"move_end/count": count, "move_end/position": count * np.array([[0.4], [0.25]]),
          "move_end/heading": count * np.array([[0.05], [0.1]]), "standing": np.broadcast_to(k < stand, (2, n_t)) * 1.0,
          "fell": np.zeros((2, n_t)), "pos": pos, "quat": quat, "total": total,
@@ -237,9 +238,10 @@ def test_command_gain_probe_summary():
     assert s["reward_total"] == pytest.approx(0.75)  # (10 x 1 + 10 x 0.5) / 20
     assert (s["reward_tracking"], s["reward_gait"], s["reward_other"]) == pytest.approx((0.15, 0.375, 0.225))
     assert s["fell"] == pytest.approx(0.5)
-    assert s["0.9"] == pytest.approx({"position": 0.4, "heading": 0.05, "progress": 0.6})
-    assert s["1.8"] == pytest.approx({"position": 0.25, "heading": 0.1, "progress": 0.5})
-    assert np.isnan(s["3.6"]["position"])
+    # per group: each robot's own moving steps, 1.0 and 0.5 (not the pooled 0.75)
+    assert s["0.9"] == pytest.approx({"position": 0.4, "heading": 0.05, "progress": 0.6, "reward": 1.0})
+    assert s["1.8"] == pytest.approx({"position": 0.25, "heading": 0.1, "progress": 0.5, "reward": 0.5})
+    assert np.isnan(s["3.6"]["position"]) and np.isnan(s["3.6"]["reward"])
     base = {"position": 4.0, "velocity": 6.0}
     assert cg.parse_rescore("position=8,velocity=0.5", base) == {"position": 8.0, "velocity": 0.5}
     for bad in ("bogus=1", "position", "position=x"):
