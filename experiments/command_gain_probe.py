@@ -15,8 +15,8 @@ the error *and* raises the reward, the weights alone do not explain the short st
 the error but also the reward, the weights themselves favour it. `--rescore` scores the same rollouts
 under other reward weights (each a comma-separated list of NAME=VALUE changes to the policy's own
 weights; no new rollouts) and prints each gain's reward relative to the first gain's, in total and
-per duration group: which weights would make arriving pay? A diagnostic only: an over-commanded policy is not the
-policy's accuracy.
+per duration group: which weights would make arriving pay? A diagnostic only: an over-commanded
+policy is not the policy's accuracy.
 
 Moves: n per duration group (0.9, 1.8, 2.7, 3.6 s), velocities drawn from the training ranges (the
 policy's own command config), seed-fixed; noise and randomization off (analysis.deterministic).
@@ -123,6 +123,12 @@ def summarize(L: dict, xis: np.ndarray, T: np.ndarray, stand_steps: int) -> dict
     return out
 
 
+def _relative(rows: list, pick) -> str:
+    """'gain g value (+x %)' for each (gain, summary) row, relative to the first gain's value."""
+    r0 = pick(rows[0][1])
+    return "  ".join(f"gain {g:.2f} {pick(v):.4f} ({100 * (pick(v) / r0 - 1):+.1f} %)" for g, v in rows)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True)
@@ -163,13 +169,10 @@ def main(argv=None) -> int:
                         f"prog {s[str(Tg)]['progress']:.2f} r {s[str(Tg)]['reward']:.4f}" for Tg in GROUPS)
         print(f"gain {g:.2f}: {per} | reward {s['reward_total']:.4f} (tracking {s['reward_tracking']:.4f}, "
               f"gait {s['reward_gait']:.4f}, other {s['reward_other']:.4f}) | fell {s['fell']:.2f}")
-    for r, rows in rescored.items():  # relative to the first gain's reward under the same weights
-        def rel(pick):
-            r0 = pick(rows[0][1])
-            return "  ".join(f"gain {g:.2f} {pick(v):.4f} ({100 * (pick(v) / r0 - 1):+.1f} %)" for g, v in rows)
-        print(f"rescored {r}: " + rel(lambda v: v["reward_total"]))
+    for r, rows in rescored.items():
+        print(f"rescored {r}: " + _relative(rows, lambda v: v["reward_total"]))
         for Tg in GROUPS:
-            print(f"  {Tg} s moves: " + rel(lambda v, k=str(Tg): v[k]["reward"]))
+            print(f"  {Tg} s moves: " + _relative(rows, lambda v: v[str(Tg)]["reward"]))
     return 0
 
 
