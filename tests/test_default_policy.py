@@ -39,7 +39,7 @@ def test_demo_walks_on_the_default_policy(tmp_path, capsys):
     rc = cli.main(["demo", "--out", str(tmp_path), "--no-plot"])
     out = json.loads((tmp_path / "sim2sim.json").read_text())["summary"]
     assert rc == 0 and not out["fell"] and out["moves_scored"] == 7
-    # measured 2026-12-25 (CPU, low_mu4u at 1788): x 0.049 m, y 0.044 m, heading 0.056 rad, position 0.074 m
+    # measured 2026-12-25 (CPU, low_mu4v at 2732): x 0.043 m, y 0.039 m, heading 0.043 rad, position 0.064 m
     assert out["mean_position_error"] < 0.10
     assert out["mean_abs_error"]["heading"] < 0.10
     assert "mean |error| over 7 moves" in capsys.readouterr().out
@@ -60,8 +60,8 @@ def test_heldout_moves_one_per_duration_within_bounds(policy):
     assert [c["name"] for c in moves] == picked and not res["summary"]["fell"]
     pos = np.array([c["position_error"] for c in moves])
     head = np.array([abs(c["heading_error"]) for c in moves])
-    # measured 2026-12-25 (this subset, CPU, low_mu4u at 1788): position 0.127 / 0.286 / 0.209 / 0.153 m
-    # (mean 0.194), heading 0.035 / 0.009 / 0.041 / 0.076 rad (mean 0.040); in the whole 20-move script
-    # 0.158 m / 0.073 rad
+    # measured 2026-12-25 (this subset, CPU, low_mu4v at 2732): position 0.165 / 0.241 / 0.327 / 0.084 m
+    # (mean 0.204), heading 0.040 / 0.006 / 0.040 / 0.095 rad (mean 0.045); in the whole 20-move script
+    # 0.140 m / 0.061 rad
     assert pos.mean() < 0.23 and pos.max() < 0.36
     assert head.mean() < 0.08 and head.max() < 0.14

@@ -746,3 +746,54 @@ def test_eval_export_refuses_bad_input_by_name(tmp_path, capsys):
     (tmp_path / "gap.json").write_text(json.dumps({"meta": 1}))
     with pytest.raises(ValueError, match="no \\['comparison'\\]"):
         ee.write_summary("gap", tmp_path)
+
+
+def test_average_exports_means_the_layers_and_refuses_another_normalizer(tmp_path, capsys):
+    """The soup of two exports is the plain mean of their layers and action std, every other array
+    kept; exports with different normalizers or shapes, files that are not exports, or a single input
+    are refused by name, nothing written."""
+    mod = _load("average_exports")
+    shipped = EXPERIMENTS / "policies" / "azureloong_p2p.npz"
+    with np.load(shipped, allow_pickle=False) as z:
+        a = {k: z[k] for k in z.files}
+    b = dict(a, w0=a["w0"] + np.float32(1.0), b2=a["b2"] - np.float32(0.5), w3=a["w3"] * np.float32(3.0),
+             action_std=a["action_std"] * 3.0)
+    pa, pb = tmp_path / "a.npz", tmp_path / "b.npz"
+    np.savez(pa, **a)
+    np.savez(pb, **b)
+    out = tmp_path / "soup.npz"
+    assert mod.main([str(pa), str(pb), "--out", str(out)]) == 0
+    with np.load(out, allow_pickle=False) as z:
+        s = {k: z[k] for k in z.files}
+    np.testing.assert_allclose(s["w0"], a["w0"] + 0.5, atol=1e-6)
+    np.testing.assert_allclose(s["b2"], a["b2"] - 0.25, atol=1e-6)
+    np.testing.assert_allclose(s["w3"], a["w3"] * 2.0, rtol=1e-6)
+    np.testing.assert_allclose(s["action_std"], a["action_std"] * 2.0, rtol=1e-12)
+    assert s["w0"].dtype == np.float32
+    assert int(s["checkpoint_update"]) == int(s["checkpoint_env_steps"]) == -1
+    np.testing.assert_array_equal(s["w1"], a["w1"])  # equal in both inputs
+    np.testing.assert_array_equal(s["obs_mean"], a["obs_mean"])
+    assert str(s["config_hash"]) == str(a["config_hash"])
+    assert [str(x).split("@")[0] for x in s["averaged_from"]] == [str(pa), str(pb)]
+    assert all(len(str(x).split(" ")[1]) == 64 for x in s["averaged_from"])  # sha256 of each input
+    # a soup is itself an input: soup + a = (3a + b) / 4 in the shifted layer
+    out2 = tmp_path / "soup2.npz"
+    assert mod.main([str(out), str(pa), "--out", str(out2)]) == 0
+    with np.load(out2, allow_pickle=False) as z:
+        np.testing.assert_allclose(z["w0"], a["w0"] + 0.25, atol=1e-6)
+        assert [str(x).split("@")[0] for x in z["averaged_from"]] == [str(out), str(pa)]
+
+    bad = tmp_path / "bad.npz"
+    pc, pd, junk, npy = (tmp_path / n for n in ("c.npz", "d.npz", "junk.npz", "one.npy"))
+    np.savez(pc, **dict(a, obs_mean=a["obs_mean"] + np.float32(0.1)))
+    np.savez(pd, **dict(a, w1=a["w1"][:, :-1], b1=a["b1"][:-1], w2=a["w2"][:-1]))
+    junk.write_bytes(b"not an archive")
+    np.save(npy, a["w0"])
+    for other, word in ((pc, "obs_mean"), (pd, "b1 is float32[255]"), (junk, str(junk)), (npy, str(npy))):
+        capsys.readouterr()
+        assert mod.main([str(pa), str(other), "--out", str(bad)]) == 1
+        err = capsys.readouterr().err
+        assert word in err and str(other) in err, err
+        assert not bad.exists() and not list(tmp_path.glob("*.tmp"))
+    assert mod.main([str(pa), "--out", str(bad)]) == 1
+    assert "at least two" in capsys.readouterr().err and not bad.exists()
