@@ -9,18 +9,15 @@ normalizations would read the observations of neither), else the script stops na
 the files. The layers (`w<i>`, `b<i>`) and `action_std` become the plain mean (computed in float64,
 stored in the inputs' dtype); `checkpoint_update` and `checkpoint_env_steps` become -1 (no one
 checkpoint holds these weights) and `averaged_from` lists each input as `path@update sha256` (a
-soup can itself be an input). The output is written to a temporary file, read back by the .npz
-loader and only then renamed into place.
+soup can itself be an input). The output is validated as the .npz loader would and written
+atomically (`p2p_mjx.export.write_policy`, the exporter's own writer).
 """
 from __future__ import annotations
 
 import argparse
 import hashlib
-import io
-import os
 import pathlib
 import sys
-import zipfile
 
 import numpy as np
 
@@ -72,33 +69,12 @@ def average(arrays: list[dict], labels: list[str]) -> dict:
 
 
 def _load(path: str) -> tuple[dict, str]:
-    """An export's arrays and its label `path@update sha256`; BadInput naming `path` if it is not one."""
+    """An export's arrays (read and validated by the .npz loader, errors naming `path`) and its label
+    `path@update sha256`."""
     from p2p_mjx.policy_np import NumpyPolicy
-    try:
-        blob = pathlib.Path(path).read_bytes()
-        z = np.load(io.BytesIO(blob), allow_pickle=False)
-        if not isinstance(z, np.lib.npyio.NpzFile):
-            raise BadInput("a single array, expected an exported policy (.npz)")
-        with z:
-            a = {k: z[k] for k in z.files}
-        NumpyPolicy(a, source=path)  # each input must itself be a valid export
-    except (OSError, ValueError, zipfile.BadZipFile) as e:  # PolicyFormatError and BadInput are ValueErrors
-        raise BadInput(f"{path}: {e}") from None
-    return a, f"{path}@{int(a.get('checkpoint_update', -1))} {hashlib.sha256(blob).hexdigest()}"
-
-
-def write(soup: dict, out: pathlib.Path) -> None:
-    """`soup` to `out` through `<out>.tmp`, read back and validated before the rename; no tmp left."""
-    from p2p_mjx.policy_np import NumpyPolicy
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **soup)
-        NumpyPolicy.load(tmp)
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    a = NumpyPolicy.load(path).arrays
+    digest = hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
+    return a, f"{path}@{int(a.get('checkpoint_update', -1))} {digest}"
 
 
 def main(argv=None) -> int:
@@ -106,12 +82,13 @@ def main(argv=None) -> int:
     p.add_argument("inputs", nargs="+", help="exported policies (.npz), two or more")
     p.add_argument("--out", required=True, help="the averaged policy (.npz)")
     args = p.parse_args(argv)
+    from p2p_mjx.export import write_policy
     try:
         loaded = [_load(path) for path in args.inputs]
         arrays, labels = [a for a, _ in loaded], [lab for _, lab in loaded]
         soup = average(arrays, args.inputs)
         soup[SOUP_KEY] = np.asarray(labels, dtype=np.str_)  # with each input's update and hash
-        write(soup, pathlib.Path(args.out))
+        write_policy(soup, args.out, source=f"the mean of {', '.join(args.inputs)}")
     except (OSError, ValueError) as e:
         print(f"average_exports: {e}", file=sys.stderr)
         return 1

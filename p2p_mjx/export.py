@@ -107,8 +107,13 @@ def policy_arrays(run_dir, step: int | None = None) -> dict:
 
 def export_policy(run_dir, out_path, step: int | None = None) -> pathlib.Path:
     """Write run_dir's actor to out_path atomically; the file is validated by loading it first."""
-    arrays = policy_arrays(run_dir, step)
-    NumpyPolicy(arrays, source=f"export of {run_dir}")  # refuse to write what the loader would refuse
+    return write_policy(policy_arrays(run_dir, step), out_path, source=f"export of {run_dir}")
+
+
+def write_policy(arrays: dict, out_path, source: str) -> pathlib.Path:
+    """Validate `arrays` as the loader would (errors name `source`), then write them to out_path
+    atomically (a temp file beside it, fsynced, renamed into place)."""
+    NumpyPolicy(arrays, source=source)  # refuse to write what the loader would refuse
     out = pathlib.Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")

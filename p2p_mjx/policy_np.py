@@ -80,7 +80,10 @@ class NumpyPolicy:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: policy file not found")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            z = np.load(path, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy array
+                raise ValueError("a single array, not an archive of named arrays")
+            with z:
                 arrays = {k: z[k] for k in z.files}
         except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
             raise PolicyFormatError(f"{path}: not a readable policy .npz ({' '.join(str(e).split())})") from None
