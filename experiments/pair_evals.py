@@ -9,7 +9,9 @@ commanded displacements (same seed and n), over the robots that stood in both; t
 groups (`sweep_report.paired_pooled`), with the paired difference in falls over every paired robot.
 `sweep-report` pairs within one sweep only; this pairs across sweeps, e.g. a variant against an earlier
 run's row. `--by-turn 0 0.5 1 1.5 inf` also splits the pooled differences by the commanded turn |dyaw|
-(rad) into those bands (`sweep_report.paired_by_turn`).
+(rad) into those bands (`sweep_report.paired_by_turn`). Where both files name the host that ran them
+(`device`, recorded since 2026-12-25) and the hosts differ, a note says so: MJX's rollouts of one policy
+differ between CPU models, so such a difference mixes the policies with the hosts.
 """
 from __future__ import annotations
 
@@ -57,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: nothing paired (different seed, n or displacements, or no per-robot lists)")
             continue
         print(name)
+        hosts = evals[base].get("device"), evals[name].get("device")
+        if all(hosts) and hosts[0] != hosts[1]:
+            print(f"  note: BASE ran on {hosts[0]!r}, this on {hosts[1]!r}; the difference mixes policy and host")
         for t, (n, dp, sp, dh, sh) in rows.items():
             print(f"  {t} s: {n} robots, position {dp:+.3f} ({sp:.3f}) m [{in_se(dp, sp):+.1f} se], "
                   f"heading {dh:+.3f} ({sh:.3f}) rad [{in_se(dh, sh):+.1f} se]")

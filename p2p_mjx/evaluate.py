@@ -328,8 +328,11 @@ def _script(xi_moves, T_moves, cmd_cfg, tail_T):
 def single_p2p(policy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DURATIONS, stand_s: float = 0.9,
                settle_s: float = 1.0, seed: int = 0, batch: int = 4096) -> dict:
     """`single` as a metrics dict only, in the earlier format (NaN where no robot is left, plus the
-    per-robot lists displacement / pos_err / heading_err / fell per group). `policy`: a NumpyPolicy
-    or jax_policy(NumpyPolicy)."""
+    per-robot lists displacement / pos_err / heading_err / fell per group, and `error`: the signed
+    rest error (x, y, heading) in the move's start frame, NaN for a robot that fell, from which a
+    reader can split an error into undershoot and scatter), and `device`: the host that rolled it out
+    (MJX's rollouts of one policy differ between CPU models, so a pairing across hosts mixes the two).
+    `policy`: a NumpyPolicy or jax_policy(NumpyPolicy)."""
     res, sim, sc = single(_as_numpy_policy(policy), env_cfg, n_per_group, durations, stand_s, settle_s, seed, batch)
     Ts = sim["Ts"][:, 0]
     pos = np.linalg.norm(sc["err_rest"][:, 0, :2], axis=-1)
@@ -340,7 +343,10 @@ def single_p2p(policy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DU
             if v is None:
                 grp[k] = float("nan")
         grp.update(displacement=sim["xis"][g, 0].tolist(), pos_err=pos[g].tolist(),
-                   heading_err=np.abs(sc["err_rest"][g, 0, 2]).tolist(), fell=sc["fell"][g, 0].astype(float).tolist())
+                   heading_err=np.abs(sc["err_rest"][g, 0, 2]).tolist(), fell=sc["fell"][g, 0].astype(float).tolist(),
+                   error=sc["err_rest"][g, 0].tolist())
+    from p2p_mjx.eval_cli import _jax_device  # eval_cli imports this module lazily: no cycle at import
+    res["device"] = _jax_device()
     return res
 
 

@@ -368,6 +368,14 @@ def test_single_p2p_keeps_its_earlier_api(policy, all_out, tmp_path):
                               stand_s=STAND, settle_s=SETTLE, seed=1, batch=4)
     g = res["groups"][f"{MOVE:.1f}"]
     assert isinstance(g["pos_err_mean"], float) and len(g["pos_err"]) == len(g["fell"]) == 4
+    # the signed errors are the unsigned lists' source, and the group's gains follow from them
+    e, xi = np.array(g["error"]), np.array(g["displacement"])
+    assert e.shape == (4, 3) and not np.isnan(e).any()
+    np.testing.assert_allclose(np.hypot(e[:, 0], e[:, 1]), g["pos_err"], rtol=1e-6)
+    np.testing.assert_allclose(np.abs(e[:, 2]), g["heading_err"], rtol=1e-6)
+    gain_x = np.sum((xi[:, 0] + e[:, 0]) * xi[:, 0]) / np.sum(xi[:, 0] ** 2)
+    assert abs(gain_x - g["gain_x"]) < 1e-6
+    assert res["device"].startswith("cpu: ") and "cores" in res["device"]  # the host, for pairings across hosts
     evaluate.write(res, tmp_path)
     assert (tmp_path / "table.md").read_text().startswith("| T_c")
 

@@ -162,10 +162,11 @@ def test_pair_evals_script_pairs_two_runs_files(tmp_path, capsys):
     spec.loader.exec_module(pair_evals)
     disp = [[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0], [0.4, 0.0, 0.0]]
 
-    def metrics(name, pos, head, fell, d=disp):
+    def metrics(name, pos, head, fell, d=disp, **extra):
         p = tmp_path / name / "metrics.json"
         p.parent.mkdir()
-        p.write_text(json.dumps({"groups": {"0.9": dict(displacement=d, pos_err=pos, heading_err=head, fell=fell)}}))
+        p.write_text(json.dumps({"groups": {"0.9": dict(displacement=d, pos_err=pos, heading_err=head, fell=fell)},
+                                 **extra}))
         return str(p)
 
     base = metrics("base", [0.2, 0.3, 0.4, 9.0], [0.1] * 4, [0, 0, 0, 1])
@@ -179,7 +180,14 @@ def test_pair_evals_script_pairs_two_runs_files(tmp_path, capsys):
     # (sample std 0.5, so the sum's standard error 0.5 x sqrt(4) = 1)
     assert ("  pooled over 1 group: 3 robots, position -0.1667 (0.0333) m [-5.0 se], heading +0.1000 (0.0577) rad"
             " [+1.7 se]; falls 0 against 1 of 4, -1 (1.0) [-1.0 se]") in out
-    assert f"{moved}: nothing paired" in out
+    assert f"{moved}: nothing paired" in out and "note:" not in out  # no host recorded: no note
+    # a base and an other that name different hosts get a note; the same host none
+    b2 = metrics("b2", [0.2] * 4, [0.1] * 4, [0] * 4, device="cpu: A")
+    same = metrics("same", [0.1] * 4, [0.1] * 4, [0] * 4, device="cpu: A")
+    other_cpu = metrics("other_cpu", [0.1] * 4, [0.1] * 4, [0] * 4, device="cpu: B")
+    assert pair_evals.main([b2, same, other_cpu]) == 0
+    out = capsys.readouterr().out
+    assert out.count("note:") == 1 and f"{other_cpu}\n  note: BASE ran on 'cpu: A', this on 'cpu: B'" in out
     with pytest.raises(SystemExit):  # argparse: at least one file to pair
         pair_evals.main([base])
     assert pair_evals.main([base, str(tmp_path / "nope.json")]) == 2
