@@ -30,6 +30,11 @@
 #   INIT=<run.tgz>     a fresh run starts from this packed run's params, normalizer, Adam moments (--init_from; the
 #                      packed folder's name does not matter)
 #   EVAL_N=<n>         robots per duration group for `p2p-mjx eval single` of the export; 0 = none
+#   EXPORT_EVERY=<k>   keep every checkpoint the training writes (--keep_checkpoints 0) and hand back the exports
+#                      of this job's checkpoints at multiples of k updates, the last apart (that is policy.npz), as
+#                      exports.tgz.* (policy_u<update>.npz; ~2.6 MB each), for weight averages of one stretch of
+#                      training; skipped, and said so, where it would take what comes back past HANDBACK_MIB (62,
+#                      less 14 without NO_CACHE_TAR=1)
 #   SKIP_INSTALL=1     the wheels are already in /tmp/site (a warm machine)
 # Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/<RUN_NAME>/run.tgz.* or
 # .carry/run.tgz.* (a previous job's run),
@@ -129,9 +134,12 @@ elif [ -n "${INIT:-}" ]; then
   src=$(unpack_src INIT "$INIT" runs/init_$RN 2>&1) || { echo "$src"; exit 1; }
   ARGS="$ARGS --init_from $src"; fi
 [ "$ARGS" = --resume ] && [ -n "${GIN_PARAMS:-}${GIN:-}" ] && echo "note: $RUN resumes with its saved config; GIN/GIN_PARAMS are ignored"
+numeric_ckpts() { ls $RUN/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n; }
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
-  stamp "train $ARGS"
-  python3 -m p2p_mjx.cli train $ARGS ${NUM_UPDATES:+--num_updates $NUM_UPDATES} --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress 2>&1 | quiet | tail -5
+  start=$(numeric_ckpts | tail -1); start=${start:-0}  # this job's checkpoints are those after it
+  KEEP=; [ "${EXPORT_EVERY:-0}" != 0 ] && KEEP="--keep_checkpoints 0"
+  stamp "train $ARGS $KEEP"
+  python3 -m p2p_mjx.cli train $ARGS ${NUM_UPDATES:+--num_updates $NUM_UPDATES} --run_dir $RUN --max_minutes $TRAIN_MIN --no_progress $KEEP 2>&1 | quiet | tail -5
   RUN=$RUN python3 - <<'PY'
 import csv
 import os
@@ -144,6 +152,22 @@ PY
   last=$(ls $RUN/checkpoints | sort -n | tail -1)
   (cd runs && tar cz $RN/config.json $RN/metrics.csv $RN/checkpoints/$last) | split -b 15M - $OUT/run.tgz.
   python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet
+  if [ "${EXPORT_EVERY:-0}" != 0 ]; then
+    steps=; for u in $(numeric_ckpts); do
+      [ "$u" -gt "$start" ] && [ "$u" != "$last" ] && [ $((u % EXPORT_EVERY)) = 0 ] && steps="$steps $u"; done
+    if [ -z "$steps" ]; then echo "EXPORT_EVERY=$EXPORT_EVERY: no checkpoint of this job to export besides the last ($last)"
+    else
+      stamp "export updates$steps"
+      EX=runs/exports_$RN; rm -rf $EX
+      python3 -m p2p_mjx.cli export $RUN --out $EX --steps $steps 2>&1 | quiet | grep -v '^wrote'
+      (cd $EX && tar cz policy_u*.npz) > runs/exports.tgz
+      room=$(( ${HANDBACK_MIB:-62} * 1048576 )); [ "${NO_CACHE_TAR:-0}" = 1 ] || room=$(( room - 14 * 1048576 ))
+      used=$(cat $OUT/* 2>/dev/null | wc -c); size=$(wc -c < runs/exports.tgz)
+      if [ $((used + size)) -le $room ]; then split -b 15M - $OUT/exports.tgz. < runs/exports.tgz; echo "exports.tgz: updates$steps"
+      else echo "EXPORT_EVERY: exports not handed back: $(( (used + size) / 1048576 )) MiB would pass the hand-back limit; raise EXPORT_EVERY"; fi
+      rm -f runs/exports.tgz
+    fi
+  fi
 fi
 if [ "${EVAL_N:-0}" != 0 ]; then
   [ -f $OUT/policy.npz ] || python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet

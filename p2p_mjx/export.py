@@ -22,13 +22,31 @@ from p2p_mjx.policy_np import FORMAT_VERSION, NumpyPolicy
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", help="training run directory (with config.json and checkpoints/)")
-    p.add_argument("--out", required=True, help="output .npz path")
+    p.add_argument("--out", required=True, help="output .npz path (with --steps: a folder)")
     p.add_argument("--step", type=int, help="checkpoint update to export (default: the latest)")
+    p.add_argument("--steps", type=int, nargs="+", metavar="U",
+                   help="export each of these checkpoint updates, as OUT/policy_u<U>.npz (one process, one JAX start)")
 
 
 def run(args) -> int:
-    out = export_policy(args.run_dir, args.out, step=args.step)
-    print(f"wrote {out}")
+    from p2p_mjx.errors import UserError
+    if args.steps is None:
+        print(f"wrote {export_policy(args.run_dir, args.out, step=args.step)}")
+        return 0
+    if args.step is not None:
+        raise UserError("--step and --steps: give one")
+    folder = pathlib.Path(args.out)
+    if folder.suffix == ".npz" or folder.is_file():
+        raise UserError(f"--out {folder}: with --steps, a folder for policy_u<U>.npz files")
+    from p2p_mjx.checkpoint import Checkpointer, load_config
+    load_config(args.run_dir)  # a missing run or config is named as for one export
+    have = Checkpointer(args.run_dir, read_only=True).all_steps()
+    missing = [u for u in args.steps if u not in have]
+    if missing:  # before writing any: a bad list leaves nothing half done
+        raise UserError(f"{args.run_dir}: no checkpoint at update {missing} (have {have})")
+    folder.mkdir(parents=True, exist_ok=True)
+    for u in dict.fromkeys(args.steps):
+        print(f"wrote {export_policy(args.run_dir, folder / f'policy_u{u}.npz', step=u)}")
     return 0
 
 
@@ -55,7 +73,8 @@ def policy_arrays(run_dir, step: int | None = None) -> dict:
             {key: np.zeros((n,), np.float32) for key, n in obs_size.items()}),
         env_state=None, ep_return=None, ep_length=None, key=None, update=None)
     template = jax.tree.map(jax.numpy.asarray, template)  # the dtypes training saw (float32 std_eps)
-    ts, meta = Checkpointer(run_dir).restore(template, step=step, prefixes=(".params", ".normalizer"))
+    # read-only: a writable manager may prune checkpoints beyond its max_to_keep
+    ts, meta = Checkpointer(run_dir, read_only=True).restore(template, step=step, prefixes=(".params", ".normalizer"))
 
     p = ts.params.policy["params"]
     mlp = p["MLP_0"]

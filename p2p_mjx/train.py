@@ -125,7 +125,7 @@ class _Logs:
 def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None = None, *,
           resume: bool = False, init_from=None, max_minutes: float | None = None,
           num_updates: int | None = None, env=None, weights=None, progress: bool = True,
-          tensorboard: bool = True, return_state: bool = False) -> TrainResult:
+          tensorboard: bool = True, return_state: bool = False, keep_checkpoints: int = 2) -> TrainResult:
     """Train (or continue) the run in `run_dir`; returns where it stopped and the logged rows.
 
     resume: continue from run_dir's last checkpoint with run_dir's saved config (env_cfg/ppo_cfg
@@ -133,7 +133,11 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
       this one (this run's config and learning rate, a fresh update counter). num_updates: total
       updates to reach (default PPOConfig.num_updates).
     env / weights: inject an env with P2PEnv's contract (tests) and reward weights (default: the env's).
+    keep_checkpoints: how many of the newest checkpoints stay on disk (0: every one, e.g. to export
+      several points of one job's stretch of training for a weight average); not part of the config.
     """
+    if keep_checkpoints < 0:
+        raise UserError(f"--keep_checkpoints: expected N >= 0 (0 keeps every checkpoint), got {keep_checkpoints}")
     run_dir = pathlib.Path(run_dir)
     ckpt_root = run_dir / "checkpoints"
     writer = distributed.is_writer()  # process 0 (always, in a single-process run)
@@ -158,7 +162,7 @@ def train(run_dir, env_cfg: EnvConfig | None = None, ppo_cfg: PPOConfig | None =
 
     ts = ppo.init_train_state(env, ppo_cfg, mesh)
     # the other processes of a multi-process run never write; they read the checkpoint to resume
-    ckpt = Checkpointer(run_dir) if writer else (Checkpointer(run_dir, read_only=True) if resume else None)
+    ckpt = Checkpointer(run_dir, max_to_keep=keep_checkpoints or None) if writer else (Checkpointer(run_dir, read_only=True) if resume else None)
     wall0 = 0.0
     if resume:
         if ckpt.latest_step() is None:

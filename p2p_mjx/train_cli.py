@@ -18,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max_minutes", type=float, help="stop cleanly (with a checkpoint) after this wall-clock")
     p.add_argument("--num_updates", type=int, help="total updates to reach (default: PPOConfig.num_updates)")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
+    p.add_argument("--keep_checkpoints", type=int, default=2, metavar="N",
+                   help="keep the newest N checkpoints on disk (0: every one; default 2)")
     g = p.add_argument_group("multi-process (multi-host / multi-GPU) training")
     g.add_argument("--distributed", action="store_true",
                    help="initialize jax.distributed and train over the devices of all processes; "
@@ -54,7 +56,8 @@ def run(args) -> int:
 
     from p2p_mjx.train import train  # jax import after argument checks: bad input fails fast
     r = train(args.run_dir, env_cfg, ppo_cfg, resume=args.resume, init_from=args.init_from,
-              max_minutes=args.max_minutes, num_updates=args.num_updates, progress=not args.no_progress)
+              max_minutes=args.max_minutes, num_updates=args.num_updates, progress=not args.no_progress,
+              keep_checkpoints=args.keep_checkpoints)
     if jax.process_index() != 0:
         return 0
     last = r.history[-1] if r.history else {}

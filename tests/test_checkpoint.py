@@ -149,6 +149,9 @@ def test_cli_bad_inputs_one_line_each(capsys, tmp_path):
     assert "nope_key" in _cli_error(capsys, ["train", "--gin", str(SMOKE_GIN), "--gin_param", "PPOConfig.nope_key=1",
                                              "--run_dir", str(tmp_path / "r")])
     assert "gin file not found" in _cli_error(capsys, ["train", "--gin", missing + ".gin", "--run_dir", missing])
+    assert "--keep_checkpoints: expected N >= 0" in _cli_error(
+        capsys, ["train", "--gin", str(SMOKE_GIN), "--run_dir", str(tmp_path / "k"), "--keep_checkpoints", "-1"])
+    assert not (tmp_path / "k").exists()  # refused before the run directory is made
     assert "no config.json" in _cli_error(capsys, ["export", missing, "--out", str(tmp_path / "p.npz")])
     assert "nope" in _cli_error(capsys, ["plot", missing])
 

@@ -141,3 +141,37 @@ def test_export_without_observation_normalization(exported):
     obs = (np.random.default_rng(1).normal(size=(16, 945)) * 3).astype(np.float32)  # beyond any clip of 5
     ref = np.asarray(act(ts.params.policy, ts.normalizer, obs))
     np.testing.assert_allclose(pol(obs), ref, atol=1e-5, rtol=0)
+
+
+def test_every_checkpoint_kept_and_several_exported_in_one_call(tmp_path, capsys):
+    """`keep_checkpoints=0` keeps every checkpoint where the default keeps the newest two, and `export
+    --steps` writes OUT/policy_u<U>.npz per update, each the same file a single `--step U` export
+    writes; a missing update or a file for OUT is refused by name before anything is written."""
+    import dataclasses
+    env_cfg, ppo_cfg = smoke_cfgs()
+    cfg = dataclasses.replace(ppo_cfg, checkpoint_every=1)  # the compiled step is shared with the fixture's
+    runs = {}
+    for keep in (0, 2):
+        runs[keep] = tmp_path / f"keep{keep}"
+        train(runs[keep], env_cfg, cfg, num_updates=3, env=smoke_env(), progress=False, tensorboard=False,
+              keep_checkpoints=keep)
+    assert Checkpointer(runs[0], read_only=True).all_steps() == [1, 2, 3]
+    assert Checkpointer(runs[2], read_only=True).all_steps() == [2, 3]
+    run, out = runs[0], tmp_path / "exports"
+    assert cli.main(["export", str(run), "--out", str(out), "--steps", "3", "1"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["policy_u1.npz", "policy_u3.npz"]
+    assert cli.main(["export", str(run), "--out", str(tmp_path / "one.npz"), "--step", "1"]) == 0
+    with np.load(out / "policy_u1.npz") as a, np.load(tmp_path / "one.npz") as b, np.load(out / "policy_u3.npz") as c:
+        assert sorted(a.files) == sorted(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)
+        assert int(a["checkpoint_update"]) == 1 and int(c["checkpoint_update"]) == 3
+        assert not np.array_equal(a["w0"], c["w0"])  # two updates apart: other weights
+    capsys.readouterr()
+    for argv, why in (([str(tmp_path / "none"), "--steps", "2", "9"], "no checkpoint at update [9] (have [1, 2, 3])"),
+                      ([str(tmp_path / "x.npz"), "--steps", "2"], "with --steps, a folder"),
+                      ([str(tmp_path / "y"), "--steps", "2", "--step", "2"], "--step and --steps: give one")):
+        assert cli.main(["export", str(run), "--out", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert why in err and "\n" not in err, err
+    assert not (tmp_path / "none").exists() and not (tmp_path / "y").exists()
+    with pytest.raises(Exception, match="--keep_checkpoints: expected N >= 0"):
+        train(tmp_path / "neg", env_cfg, cfg, num_updates=1, env=smoke_env(), progress=False, keep_checkpoints=-1)

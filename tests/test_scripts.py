@@ -181,6 +181,62 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
     assert not log.exists() or " sweep " not in log.read_text()
 
 
+_TRAIN_STUB = r'''#!/usr/bin/env bash
+# stands in for python3: logs its arguments; `train` writes checkpoints $STUB_UPDATES into its --run_dir,
+# `export --steps` one file per update into its --out folder, a plain `export` its --out file
+echo "$*" >> "$STUB_LOG"
+args=("$@"); out=; rd=; steps=; mode=
+for ((i = 0; i < ${#args[@]}; i++)); do
+  case "${args[i]}" in
+    --out) out=${args[i+1]}; mode= ;; --run_dir) rd=${args[i+1]}; mode= ;; --steps) mode=steps ;; --*) mode= ;;
+    *) [ "$mode" = steps ] && steps="$steps ${args[i]}" ;;
+  esac
+done
+case "$*" in
+  *" train "*) for u in $STUB_UPDATES; do mkdir -p $rd/checkpoints/$u; echo x > $rd/checkpoints/$u/state; done
+               echo update > $rd/metrics.csv ;;
+  *" export "*) if [ -n "$steps" ]; then mkdir -p $out; for u in $steps; do echo "npz $u" > $out/policy_u$u.npz; done
+                else echo npz > "$out"; fi ;;
+esac
+'''
+
+
+def test_job_export_every_hands_back_this_jobs_checkpoints_at_multiples(tmp_path):
+    """EXPORT_EVERY=100 on a run resumed at 100 that trains to 300 (checkpoints every 50): every
+    checkpoint kept, and the exports of 200 only (100 is the start, 150 and 250 no multiples, 300 the
+    last: policy.npz) in exports.tgz; without it neither; past the hand-back limit, or with nothing to
+    export, a line says so and no archive comes."""
+    import tarfile
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    (bindir / "python3").write_text(_TRAIN_STUB)
+    (bindir / "python3").chmod(0o755)
+    log, out = tmp_path / "calls.log", tmp_path / "out"
+    packed = _packed_run(tmp_path / "r.tgz", top="r", updates=(100,))
+    env = dict(PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), RUN_NAME="r", TRAIN_MIN="1", NO_CACHE_TAR="1",
+               STUB_UPDATES="150 200 250 300")
+    r = _job(tmp_path, RESUME=str(packed), EXPORT_EVERY="100", **env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    calls = log.read_text().splitlines()
+    assert any(" train --resume " in c and c.endswith("--no_progress --keep_checkpoints 0") for c in calls), calls
+    assert "-m p2p_mjx.cli export runs/r --out runs/exports_r --steps 200" in calls
+    assert "exports.tgz: updates 200" in r.stdout
+    with tarfile.open(out / "exports.tgz.aa") as t:
+        assert t.getnames() == ["policy_u200.npz"]
+    assert {"policy.npz", "run.tgz.aa", "metrics.csv"} <= {p.name for p in out.iterdir()}
+
+    for f in out.iterdir():
+        f.unlink()
+    log.unlink()
+    r = _job(tmp_path, **{**env, "STUB_UPDATES": "350 400"})  # warm machine, no EXPORT_EVERY
+    assert r.returncode == 0 and "--keep_checkpoints" not in log.read_text() and "--steps" not in log.read_text()
+    assert not list(out.glob("exports.tgz.*"))
+    r = _job(tmp_path, EXPORT_EVERY="1000", **{**env, "STUB_UPDATES": "450 500"})
+    assert "EXPORT_EVERY=1000: no checkpoint of this job to export besides the last (500)" in r.stdout
+    r = _job(tmp_path, EXPORT_EVERY="50", HANDBACK_MIB="0", **{**env, "STUB_UPDATES": "550 600 650"})
+    assert "EXPORT_EVERY: exports not handed back" in r.stdout and not list(out.glob("exports.tgz.*"))
+
+
 def test_progress_profile_reads_a_slow_walk(tmp_path):
     """Two robots that walk along x at a constant share of the commanded speed (1.0 over 0.5 m, 0.7 over
     1 m) and stop with the period: length-weighted progress (0.5 + 0.7) / 1.5 = 0.8 at the period's end
