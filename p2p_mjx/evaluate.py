@@ -329,8 +329,8 @@ def single_p2p(policy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DU
                settle_s: float = 1.0, seed: int = 0, batch: int = 4096) -> dict:
     """`single` as a metrics dict only, in the earlier format (NaN where no robot is left, plus the
     per-robot lists displacement / pos_err / heading_err / fell per group, and `error`: the signed
-    rest error (x, y, heading) in the move's start frame, NaN for a robot that fell, from which a
-    reader can split an error into undershoot and scatter), and `device`: the host that rolled it out
+    rest error (x, y, heading) in the move's start frame, from which a reader can split an error into
+    undershoot and scatter; like pos_err it is there for fallen robots too, and `fell` marks them), and `device`: the host that rolled it out
     (MJX's rollouts of one policy differ between CPU models, so a pairing across hosts mixes the two).
     `policy`: a NumpyPolicy or jax_policy(NumpyPolicy)."""
     res, sim, sc = single(_as_numpy_policy(policy), env_cfg, n_per_group, durations, stand_s, settle_s, seed, batch)

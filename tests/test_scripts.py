@@ -853,3 +853,37 @@ def test_average_exports_means_the_layers_and_refuses_another_normalizer(tmp_pat
         assert not bad.exists() and not list(tmp_path.glob("*.tmp"))
     assert mod.main([str(pa), "--out", str(bad)]) == 1
     assert "at least two" in capsys.readouterr().err and not bad.exists()
+
+
+def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, capsys):
+    """A group whose error is half of every command (err = -0.5 xi: gains 0.5) loses all of it once the
+    gain is removed; a group with a constant offset (0.1 m in x, 0.05 rad) and one fallen robot loses
+    it to the affine fit, and its signed mean is the offset. An evaluation without signed errors is
+    refused by name."""
+    es = _load("error_split")
+    xi = np.array([[0.2, 0, 0.1], [0.4, 0, -0.2], [-0.2, 0, 0.3], [0.6, 0, 0], [0.0, 0, 0.5], [0.3, 0, -0.1]])
+    off = np.tile([0.1, 0.0, 0.05], (6, 1))
+    off[2] = [3.0, -1.0, 0.7]  # this robot fell: its error is there, and left out as the protocol does
+    res = {"groups": {"0.9": {"displacement": xi.tolist(), "error": (-0.5 * xi).tolist(), "fell": [0.0] * 6},
+                      "1.8": {"displacement": xi.tolist(), "error": off.tolist(), "fell": [0, 0, 1, 0, 0, 0]}}}
+    s = es.split(res)
+    a, b = s["0.9"], s["1.8"]
+    # by hand: 0.5 x mean |x| = 0.5 x 1.7 / 6 and 0.5 x mean |heading| = 0.5 x 1.2 / 6; y has no
+    # command (gain taken as 1)
+    assert a["n"] == 6 and np.allclose(a["gains"], [0.5, 1.0, 0.5])
+    assert np.allclose(a["raw"], [1.7 / 12, 0.1]) and np.allclose(a["gain_removed"], 0, atol=1e-12)
+    assert np.allclose(a["affine_removed"], 0, atol=1e-12)
+    # quarters by |xi_xy| = |x| (0, 0.2, 0.2, 0.3, 0.4, 0.6): edges 0.2, 0.25, 0.375 between them
+    assert [round(lo, 3) for lo, *_ in a["by_distance"]] == [0.0, 0.2, 0.25, 0.375]
+    assert b["n"] == 5 and np.allclose(b["raw"], [0.1, 0.05]) and np.allclose(b["affine_removed"], 0, atol=1e-12)
+    assert np.allclose(b["mean_e"], [0.1, 0.0, 0.05]) and np.allclose(b["se_e"], 0, atol=1e-12)
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(res))
+    assert es.main([str(p), "--out", str(tmp_path / "t.md")]) == 0
+    assert "| 0.9 | 6 | 0.500 / 1.000 / 0.500 | 0.142, 0.000, 0.000 | 0.100, 0.000, 0.000 |" in capsys.readouterr().out
+    assert (tmp_path / "t.md").read_text().startswith("| T_c (s) |")
+    p.write_text(json.dumps({"groups": {"0.9": {"displacement": xi.tolist(), "pos_err": [0.1] * 6}}}))
+    assert es.main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "group 0.9 has no per-robot `error` list" in err and err.count("\n") == 1
+    assert es.main([str(tmp_path / "nope.json")]) == 2 and "no such file" in capsys.readouterr().err

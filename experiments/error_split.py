@@ -1,0 +1,125 @@
+"""Split a single-protocol evaluation's rest errors into what follows the command and what scatters.
+
+    python experiments/error_split.py EVAL/metrics.json [--out FILE]
+
+EVAL is an `eval_single*` folder written since 2026-12-25 (`evaluate.single_p2p` keeps the signed rest
+error per robot, `error` = (x, y, heading) in the move's start frame; older folders hold only the
+unsigned lists and are refused by name). Per duration group, over the robots that stood (`fell` 0), as
+the protocol's own means:
+
+- `mean |e|`: the protocol's position error |e_xy| and heading error |e_h|;
+- `gain removed`: the same after adding back each axis' undershoot, e + (1 - g_k) xi_k with the
+  group's least-squares gain g_k (`eval_metrics.response`, the report's `gain_x/y/heading`);
+- `affine removed`: the residual of the least-squares fit e ~ B [xi, 1] (every error axis on every
+  commanded axis and an offset), fitted on the same robots. What is left is the part of the error
+  that no affine map of the commands explains: an in-sample, optimistic bound on what rescaling or
+  offsetting the commands could remove, were the policy's response linear in them;
+- `mean e`: the signed means (x, y, heading) with standard errors: a bias common to every move;
+
+and a second table: the affine residual's mean position and heading error per quarter of the group's
+robots by commanded distance |xi_xy| (does the scatter grow with the walk, as a drift would?).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from p2p_mjx.eval_metrics import response  # noqa: E402
+
+
+def split_group(xi, err, fell=None) -> dict:
+    """The split of one group: xi, err (n, 3); fallen robots (`fell` > 0) and NaN rows are dropped."""
+    xi, err = np.asarray(xi, np.float64), np.asarray(err, np.float64)
+    ok = np.all(np.isfinite(err), axis=-1)
+    if fell is not None:
+        ok &= ~(np.asarray(fell, np.float64) > 0)
+    xi, e = xi[ok], err[ok]
+    n = len(e)
+    if n < 5:  # the affine fit has 4 coefficients per axis
+        return {"n": n}
+    g = response(xi, e)
+    gains = np.array([g[f"gain_{k}"] if g[f"gain_{k}"] is not None else 1.0 for k in ("x", "y", "heading")])
+    e_gain = e + (1.0 - gains) * xi
+    X = np.concatenate([xi, np.ones((n, 1))], axis=1)
+    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+    e_aff = e - X @ coef
+
+    def means(a):
+        return float(np.linalg.norm(a[:, :2], axis=-1).mean()), float(np.abs(a[:, 2]).mean())
+
+    dist = np.linalg.norm(xi[:, :2], axis=-1)
+    edges = np.quantile(dist, [0.0, 0.25, 0.5, 0.75, 1.0])
+    quarter = np.clip(np.searchsorted(edges, dist, side="right") - 1, 0, 3)  # the largest in the last
+    by_distance = [(float(edges[q]), float(edges[q + 1]), *means(e_aff[quarter == q])) for q in range(4)
+                   if np.any(quarter == q)]
+    return {"n": n, "gains": gains.tolist(), "raw": means(e), "gain_removed": means(e_gain),
+            "affine_removed": means(e_aff), "mean_e": e.mean(0).tolist(),
+            "se_e": (e.std(0, ddof=1) / np.sqrt(n)).tolist(), "by_distance": by_distance}
+
+
+def split(res: dict, source: str = "metrics.json") -> dict:
+    """Duration group -> split_group, for an evaluation dict with per-robot `displacement` and `error`."""
+    out = {}
+    for t, g in res.get("groups", {}).items():
+        if "error" not in g or "displacement" not in g:
+            raise ValueError(f"{source}: group {t} has no per-robot `error` list (an evaluation written "
+                             "before 2026-12-25, or without per-robot lists); rerun it with evaluate.single_p2p")
+        out[t] = split_group(g["displacement"], g["error"], g.get("fell"))
+    if not out:
+        raise ValueError(f"{source}: no duration groups")
+    return out
+
+
+def table(s: dict) -> str:
+    rows = ["| T_c (s) | n | gains x / y / heading | position m: mean abs, gain removed, affine removed | "
+            "heading rad: mean abs, gain removed, affine removed | mean e x / y m, heading rad (se) |",
+            "|---|---|---|---|---|---|"]
+    for t, r in s.items():
+        if "raw" not in r:
+            rows.append(f"| {t} | {r['n']} | too few robots | | | |")
+            continue
+        me = " / ".join(f"{m:+.3f} ({se:.3f})" for m, se in zip(r["mean_e"], r["se_e"]))
+        rows.append(f"| {t} | {r['n']} | {' / '.join(f'{x:.3f}' for x in r['gains'])} | "
+                    f"{r['raw'][0]:.3f}, {r['gain_removed'][0]:.3f}, {r['affine_removed'][0]:.3f} | "
+                    f"{r['raw'][1]:.3f}, {r['gain_removed'][1]:.3f}, {r['affine_removed'][1]:.3f} | {me} |")
+    rows += ["", "Affine residual by commanded distance (quarters of each group's robots): position m / heading rad",
+             "", "| T_c (s) | first | second | third | fourth |", "|---|---|---|---|---|"]
+    for t, r in s.items():
+        if "by_distance" in r:
+            rows.append(f"| {t} | " + " | ".join(f"{lo:.2f}-{hi:.2f} m: {p:.3f} / {h:.3f}"
+                                                  for lo, hi, p, h in r["by_distance"]) + " |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    ap.add_argument("metrics", help="an eval_single metrics.json with per-robot `error` lists")
+    ap.add_argument("--out", help="also write the table (markdown) here")
+    args = ap.parse_args(argv)
+    path = pathlib.Path(args.metrics)
+    try:
+        s = split(json.loads(path.read_text()), str(path))
+    except FileNotFoundError:
+        print(f"{path}: no such file (expected an eval_single metrics.json)", file=sys.stderr)
+        return 2
+    except (json.JSONDecodeError, ValueError) as e:
+        print(f"{path}: {e}" if isinstance(e, json.JSONDecodeError) else str(e), file=sys.stderr)
+        return 2
+    md = table(s)
+    print(md)
+    if args.out:
+        from p2p_mjx.fileio import write_text_atomic
+        write_text_atomic(pathlib.Path(args.out), md + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
