@@ -11,7 +11,9 @@ groups (`sweep_report.paired_pooled`), with the paired difference in falls over 
 run's row. `--by-turn 0 0.5 1 1.5 inf` also splits the pooled differences by the commanded turn |dyaw|
 (rad) into those bands (`sweep_report.paired_by_turn`). Where both files name the host that ran them
 (`device`, recorded since 2026-12-25) and the hosts differ, a note says so: MJX's rollouts of one policy
-differ between CPU models, so such a difference mixes the policies with the hosts.
+differ per robot between CPU models, so the per-robot differences then hold the hosts' part too (the
+paired standard error takes it in; on the default policy it shifted no paired mean, docs/BENCHMARKS.md,
+"Where the default policy's error is").
 """
 from __future__ import annotations
 
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         print(name)
         hosts = evals[base].get("device"), evals[name].get("device")
         if all(hosts) and hosts[0] != hosts[1]:
-            print(f"  note: BASE ran on {hosts[0]!r}, this on {hosts[1]!r}; the difference mixes policy and host")
+            print(f"  note: BASE ran on {hosts[0]!r}, this on {hosts[1]!r}; the per-robot differences hold the hosts' too")
         for t, (n, dp, sp, dh, sh) in rows.items():
             print(f"  {t} s: {n} robots, position {dp:+.3f} ({sp:.3f}) m [{in_se(dp, sp):+.1f} se], "
                   f"heading {dh:+.3f} ({sh:.3f}) rad [{in_se(dh, sh):+.1f} se]")

@@ -330,9 +330,9 @@ def single_p2p(policy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DU
     """`single` as a metrics dict only, in the earlier format (NaN where no robot is left, plus the
     per-robot lists displacement / pos_err / heading_err / fell per group, and `error`: the signed
     rest error (x, y, heading) in the move's start frame, from which a reader can split an error into
-    undershoot and scatter; like pos_err it is there for fallen robots too, and `fell` marks them), and `device`: the host that rolled it out
-    (MJX's rollouts of one policy differ between CPU models, so a pairing across hosts mixes the two).
-    `policy`: a NumpyPolicy or jax_policy(NumpyPolicy)."""
+    undershoot and scatter; like pos_err it is there for fallen robots too, and `fell` marks them),
+    and `device`: the host that rolled it out (MJX's rollouts of one policy differ per robot between
+    CPU models). `policy`: a NumpyPolicy or jax_policy(NumpyPolicy)."""
     res, sim, sc = single(_as_numpy_policy(policy), env_cfg, n_per_group, durations, stand_s, settle_s, seed, batch)
     Ts = sim["Ts"][:, 0]
     pos = np.linalg.norm(sc["err_rest"][:, 0, :2], axis=-1)
