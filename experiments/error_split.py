@@ -17,7 +17,11 @@ the protocol's own means:
 - `mean e`: the signed means (x, y, heading) with standard errors: a bias common to every move;
 
 and a second table: the affine residual's mean position and heading error per quarter of the group's
-robots by commanded distance |xi_xy| (does the scatter grow with the walk, as a drift would?).
+robots by commanded distance |xi_xy| (does the scatter grow with the walk, as a drift would?); and,
+where the file has `error_end` (the same error at the period end, before the settle), a third: the
+mean errors at the period end and at rest, the mean per-robot change over the settle with its standard
+error, and the shares of robots whose position error fell or rose by more than 1 cm over it (does the
+stand after a move correct it?).
 """
 from __future__ import annotations
 
@@ -35,12 +39,27 @@ if str(ROOT) not in sys.path:
 from p2p_mjx.eval_metrics import response  # noqa: E402
 
 
-def split_group(xi, err, fell=None) -> dict:
-    """The split of one group: xi, err (n, 3); fallen robots (`fell` > 0) and NaN rows are dropped."""
+def settle_change(err_end, err_rest) -> dict:
+    """Period end vs rest over the same robots (n, 3 each): mean errors, mean change, shares moved."""
+    pe, pr = np.linalg.norm(err_end[:, :2], axis=-1), np.linalg.norm(err_rest[:, :2], axis=-1)
+    he, hr = np.abs(err_end[:, 2]), np.abs(err_rest[:, 2])
+    d, dh = pr - pe, hr - he
+    n = len(d)
+    return {"end": (float(pe.mean()), float(he.mean())), "rest": (float(pr.mean()), float(hr.mean())),
+            "change": (float(d.mean()), float(d.std(ddof=1) / np.sqrt(n)), float(dh.mean()), float(dh.std(ddof=1) / np.sqrt(n))),
+            "closer_1cm": float(np.mean(d < -0.01)), "further_1cm": float(np.mean(d > 0.01))}
+
+
+def split_group(xi, err, fell=None, err_end=None) -> dict:
+    """The split of one group: xi, err (n, 3); fallen robots (`fell` > 0) and NaN rows are dropped.
+    err_end (n, 3), optional: the errors at the period end, for `settle_change`."""
     xi, err = np.asarray(xi, np.float64), np.asarray(err, np.float64)
     ok = np.all(np.isfinite(err), axis=-1)
     if fell is not None:
         ok &= ~(np.asarray(fell, np.float64) > 0)
+    if err_end is not None:
+        err_end = np.asarray(err_end, np.float64)
+        ok &= np.all(np.isfinite(err_end), axis=-1)
     xi, e = xi[ok], err[ok]
     n = len(e)
     if n < 5:  # the affine fit has 4 coefficients per axis
@@ -60,9 +79,12 @@ def split_group(xi, err, fell=None) -> dict:
     quarter = np.clip(np.searchsorted(edges, dist, side="right") - 1, 0, 3)  # the largest in the last
     by_distance = [(float(edges[q]), float(edges[q + 1]), *means(e_aff[quarter == q])) for q in range(4)
                    if np.any(quarter == q)]
-    return {"n": n, "gains": gains.tolist(), "raw": means(e), "gain_removed": means(e_gain),
-            "affine_removed": means(e_aff), "mean_e": e.mean(0).tolist(),
-            "se_e": (e.std(0, ddof=1) / np.sqrt(n)).tolist(), "by_distance": by_distance}
+    out = {"n": n, "gains": gains.tolist(), "raw": means(e), "gain_removed": means(e_gain),
+           "affine_removed": means(e_aff), "mean_e": e.mean(0).tolist(),
+           "se_e": (e.std(0, ddof=1) / np.sqrt(n)).tolist(), "by_distance": by_distance}
+    if err_end is not None:
+        out["settle"] = settle_change(err_end[ok], e)
+    return out
 
 
 def split(res: dict, source: str = "metrics.json") -> dict:
@@ -72,7 +94,7 @@ def split(res: dict, source: str = "metrics.json") -> dict:
         if "error" not in g or "displacement" not in g:
             raise ValueError(f"{source}: group {t} has no per-robot `error` list (an evaluation written "
                              "before 2026-12-25, or without per-robot lists); rerun it with evaluate.single_p2p")
-        out[t] = split_group(g["displacement"], g["error"], g.get("fell"))
+        out[t] = split_group(g["displacement"], g["error"], g.get("fell"), g.get("error_end"))
     if not out:
         raise ValueError(f"{source}: no duration groups")
     return out
@@ -96,6 +118,16 @@ def table(s: dict) -> str:
         if "by_distance" in r:
             rows.append(f"| {t} | " + " | ".join(f"{lo:.2f}-{hi:.2f} m: {p:.3f} / {h:.3f}"
                                                   for lo, hi, p, h in r["by_distance"]) + " |")
+    if any("settle" in r for r in s.values()):
+        rows += ["", "Over the settle (period end -> rest, the same robots):", "",
+                 "| T_c (s) | position m: end, rest, change (se) | heading rad: end, rest, change (se) | "
+                 "closer / further by > 1 cm |", "|---|---|---|---|"]
+        for t, r in s.items():
+            if "settle" in r:
+                c = r["settle"]
+                rows.append(f"| {t} | {c['end'][0]:.3f}, {c['rest'][0]:.3f}, {c['change'][0]:+.4f} ({c['change'][1]:.4f}) | "
+                            f"{c['end'][1]:.3f}, {c['rest'][1]:.3f}, {c['change'][2]:+.4f} ({c['change'][3]:.4f}) | "
+                            f"{c['closer_1cm']:.1%} / {c['further_1cm']:.1%} |")
     return "\n".join(rows)
 
 

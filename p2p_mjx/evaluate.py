@@ -330,8 +330,8 @@ def single_p2p(policy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DU
     """`single` as a metrics dict only, in the earlier format (NaN where no robot is left, plus the
     per-robot lists displacement / pos_err / heading_err / fell per group, and `error`: the signed
     rest error (x, y, heading) in the move's start frame, from which a reader can split an error into
-    undershoot and scatter; like pos_err it is there for fallen robots too, and `fell` marks them),
-    and `device`: the host that rolled it out (MJX's rollouts of one policy differ per robot between
+    undershoot and scatter; like pos_err it is there for fallen robots too, and `fell` marks them;
+    `error_end` the same at the period end, before the settle), and `device`: the host that rolled it out (MJX's rollouts of one policy differ per robot between
     CPU models). `policy`: a NumpyPolicy or jax_policy(NumpyPolicy)."""
     res, sim, sc = single(_as_numpy_policy(policy), env_cfg, n_per_group, durations, stand_s, settle_s, seed, batch)
     Ts = sim["Ts"][:, 0]
@@ -344,7 +344,7 @@ def single_p2p(policy, env_cfg: EnvConfig, n_per_group: int = 1000, durations=DU
                 grp[k] = float("nan")
         grp.update(displacement=sim["xis"][g, 0].tolist(), pos_err=pos[g].tolist(),
                    heading_err=np.abs(sc["err_rest"][g, 0, 2]).tolist(), fell=sc["fell"][g, 0].astype(float).tolist(),
-                   error=sc["err_rest"][g, 0].tolist())
+                   error=sc["err_rest"][g, 0].tolist(), error_end=sc["err_end"][g, 0].tolist())
     from p2p_mjx.eval_cli import _jax_device  # eval_cli imports this module lazily: no cycle at import
     res["device"] = _jax_device()
     return res

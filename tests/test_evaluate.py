@@ -371,6 +371,7 @@ def test_single_p2p_keeps_its_earlier_api(policy, all_out, tmp_path):
     # the signed errors are the unsigned lists' source, and the group's gains follow from them
     e, xi = np.array(g["error"]), np.array(g["displacement"])
     assert e.shape == (4, 3) and not np.isnan(e).any()
+    assert np.array(g["error_end"]).shape == (4, 3) and not np.array_equal(g["error_end"], e)  # 1 s apart
     np.testing.assert_allclose(np.hypot(e[:, 0], e[:, 1]), g["pos_err"], rtol=1e-6)
     np.testing.assert_allclose(np.abs(e[:, 2]), g["heading_err"], rtol=1e-6)
     gain_x = np.sum((xi[:, 0] + e[:, 0]) * xi[:, 0]) / np.sum(xi[:, 0] ** 2)

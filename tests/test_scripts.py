@@ -877,10 +877,21 @@ def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, cap
     assert [round(lo, 3) for lo, *_ in a["by_distance"]] == [0.0, 0.2, 0.25, 0.375]
     assert b["n"] == 5 and np.allclose(b["raw"], [0.1, 0.05]) and np.allclose(b["affine_removed"], 0, atol=1e-12)
     assert np.allclose(b["mean_e"], [0.1, 0.0, 0.05]) and np.allclose(b["se_e"], 0, atol=1e-12)
+    assert "settle" not in a  # no error_end: no settle table
+    # over the settle: robot 1 ends the period 0.3 m and 0.2 rad off and comes to rest 0.1 m / 0.1 rad
+    # off (0.2 m closer); robot 2 goes from 0.1 m to 0.1 m (0.1 rad to 0.1 rad): changes (-0.2, 0) m,
+    # mean -0.1, se std/sqrt(2) = 0.1; heading (-0.1, 0): -0.05 (0.05)
+    c = es.settle_change(np.array([[0.3, 0, 0.2], [0.1, 0, 0.1]]), np.array([[0.1, 0, 0.1], [0, 0.1, -0.1]]))
+    assert np.allclose(c["end"], [0.2, 0.15]) and np.allclose(c["rest"], [0.1, 0.1])
+    assert np.allclose(c["change"], [-0.1, 0.1, -0.05, 0.05]) and c["closer_1cm"] == 0.5 and c["further_1cm"] == 0.0
+    res["groups"]["0.9"]["error_end"] = (-0.5 * xi).tolist()  # as at rest: no change over the settle
     p = tmp_path / "m.json"
     p.write_text(json.dumps(res))
     assert es.main([str(p), "--out", str(tmp_path / "t.md")]) == 0
-    assert "| 0.9 | 6 | 0.500 / 1.000 / 0.500 | 0.142, 0.000, 0.000 | 0.100, 0.000, 0.000 |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| 0.9 | 6 | 0.500 / 1.000 / 0.500 | 0.142, 0.000, 0.000 | 0.100, 0.000, 0.000 |" in out
+    assert "| 0.9 | 0.142, 0.142, +0.0000 (0.0000) | 0.100, 0.100, +0.0000 (0.0000) | 0.0% / 0.0% |" in out
+    assert "\n| 1.8 | 0." not in out.split("Over the settle")[1]  # 1.8 has no error_end
     assert (tmp_path / "t.md").read_text().startswith("| T_c (s) |")
     p.write_text(json.dumps({"groups": {"0.9": {"displacement": xi.tolist(), "pos_err": [0.1] * 6}}}))
     assert es.main([str(p)]) == 2
