@@ -1,6 +1,6 @@
 """Split a single-protocol evaluation's rest errors into what follows the command and what scatters.
 
-    python experiments/error_split.py EVAL/metrics.json [--out FILE]
+    python experiments/error_split.py EVAL/metrics.json [--out FILE] [--plot PNG]
 
 EVAL is an `eval_single*` folder written since 2026-12-25 (`evaluate.single_p2p` keeps the signed rest
 error per robot, `error` = (x, y, heading) in the move's start frame; older folders hold only the
@@ -21,7 +21,8 @@ robots by commanded distance |xi_xy| (does the scatter grow with the walk, as a 
 where the file has `error_end` (the same error at the period end, before the settle), a third: the
 mean errors at the period end and at rest, the mean per-robot change over the settle with its standard
 error, and the shares of robots whose position error fell or rose by more than 1 cm over it (does the
-stand after a move correct it?).
+stand after a move correct it?). `--plot`: the signed x and heading errors against the commanded x
+and heading, per group, with their means in ten bins of the command (is the response non-linear?).
 """
 from __future__ import annotations
 
@@ -37,6 +38,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from p2p_mjx.eval_metrics import response  # noqa: E402
+
+
+def affine_residual(xi, e) -> np.ndarray:
+    """e (n, 3) less its least-squares fit on [xi, 1]: the part no affine map of the commands explains."""
+    X = np.concatenate([xi, np.ones((len(xi), 1))], axis=1)
+    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+    return e - X @ coef
 
 
 def settle_change(err_end, err_rest) -> dict:
@@ -67,9 +75,7 @@ def split_group(xi, err, fell=None, err_end=None) -> dict:
     g = response(xi, e)
     gains = np.array([g[f"gain_{k}"] if g[f"gain_{k}"] is not None else 1.0 for k in ("x", "y", "heading")])
     e_gain = e + (1.0 - gains) * xi
-    X = np.concatenate([xi, np.ones((n, 1))], axis=1)
-    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
-    e_aff = e - X @ coef
+    e_aff = affine_residual(xi, e)
 
     def means(a):
         return float(np.linalg.norm(a[:, :2], axis=-1).mean()), float(np.abs(a[:, 2]).mean())
@@ -131,14 +137,50 @@ def table(s: dict) -> str:
     return "\n".join(rows)
 
 
+def plot(res: dict, path: pathlib.Path) -> pathlib.Path:
+    """Signed rest error against the command (x, heading) per group, robots that stood; binned means."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    groups = list(res["groups"].items())
+    fig, axes = plt.subplots(2, len(groups), figsize=(3.2 * len(groups), 5.6), squeeze=False)
+    for j, (t, g) in enumerate(groups):
+        ok = ~(np.asarray(g.get("fell", np.zeros(len(g["error"]))), float) > 0)
+        xi, e = np.asarray(g["displacement"], float)[ok], np.asarray(g["error"], float)[ok]
+        for i, (k, unit) in enumerate(((0, "m"), (2, "rad"))):
+            ax = axes[i, j]
+            ax.scatter(xi[:, k], e[:, k], s=2, alpha=0.25, color="tab:blue")
+            edges = np.quantile(xi[:, k], np.linspace(0, 1, 11))
+            b = np.clip(np.searchsorted(edges, xi[:, k], side="right") - 1, 0, 9)
+            cx = [xi[b == q, k].mean() for q in range(10) if np.any(b == q)]
+            cy = [e[b == q, k].mean() for q in range(10) if np.any(b == q)]
+            ax.plot(cx, cy, "o-", color="tab:red", ms=3, label="mean in 10 bins")
+            ax.axhline(0, color="k", lw=0.6)
+            ax.set_xlabel(f"commanded {'x' if k == 0 else 'heading'} ({unit})")
+            if j == 0:
+                ax.set_ylabel(f"signed rest error {'x' if k == 0 else 'heading'} ({unit})")
+            if i == 0:
+                ax.set_title(f"T_c = {t} s ({len(e)} robots)")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)  # written whole, then renamed into place
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("metrics", help="an eval_single metrics.json with per-robot `error` lists")
     ap.add_argument("--out", help="also write the table (markdown) here")
+    ap.add_argument("--plot", help="also draw the signed errors against the commands into this PNG")
     args = ap.parse_args(argv)
     path = pathlib.Path(args.metrics)
     try:
-        s = split(json.loads(path.read_text()), str(path))
+        res = json.loads(path.read_text())
+        s = split(res, str(path))
     except FileNotFoundError:
         print(f"{path}: no such file (expected an eval_single metrics.json)", file=sys.stderr)
         return 2
@@ -150,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         from p2p_mjx.fileio import write_text_atomic
         write_text_atomic(pathlib.Path(args.out), md + "\n")
+    if args.plot:
+        print(f"wrote {plot(res, pathlib.Path(args.plot))}")
     return 0
 
 

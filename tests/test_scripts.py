@@ -887,7 +887,8 @@ def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, cap
     res["groups"]["0.9"]["error_end"] = (-0.5 * xi).tolist()  # as at rest: no change over the settle
     p = tmp_path / "m.json"
     p.write_text(json.dumps(res))
-    assert es.main([str(p), "--out", str(tmp_path / "t.md")]) == 0
+    assert es.main([str(p), "--out", str(tmp_path / "t.md"), "--plot", str(tmp_path / "f" / "e.png")]) == 0
+    assert (tmp_path / "f" / "e.png").stat().st_size > 10_000
     out = capsys.readouterr().out
     assert "| 0.9 | 6 | 0.500 / 1.000 / 0.500 | 0.142, 0.000, 0.000 | 0.100, 0.000, 0.000 |" in out
     assert "| 0.9 | 0.142, 0.142, +0.0000 (0.0000) | 0.100, 0.100, +0.0000 (0.0000) | 0.0% / 0.0% |" in out
@@ -898,3 +899,36 @@ def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, cap
     err = capsys.readouterr().err
     assert "group 0.9 has no per-robot `error` list" in err and err.count("\n") == 1
     assert es.main([str(tmp_path / "nope.json")]) == 2 and "no such file" in capsys.readouterr().err
+
+
+def test_scatter_sources_finds_the_parameter_a_drift_follows():
+    """200 robots whose x error is 0.1 m x (z-scored base mass) x the commanded x, and whose heading
+    error is 0.05 rad x (z-scored delay), y error a little noise: held out, the parameters explain all of
+    x and heading and nothing of y, base mass tops the position list, what is left of x is ~0; the
+    constant features are dropped, and an evaluation without signed errors is refused by name."""
+    ss = _load("scatter_sources")
+    rng = np.random.default_rng(0)
+    n = 200
+    xi = np.c_[rng.uniform(-1, 1.5, n), rng.uniform(-0.8, 0.8, n), rng.uniform(-1, 1, n)]
+    feats = {k: np.full(2 * n, 1.0) for k in ss.FEATURES}  # constant: left out
+    feats["base_mass"], feats["pd_delay"] = rng.normal(80, 5, 2 * n), rng.integers(0, 21, 2 * n).astype(float)
+    feats["com_x"] = rng.normal(0, 0.02, 2 * n)  # varies, explains nothing
+    z = lambda v: (v - v.mean()) / v.std()  # noqa: E731
+    second = slice(n, 2 * n)  # the second group's robots follow the first group's n in the feature arrays
+    err = np.c_[0.1 * z(feats["base_mass"][second]) * xi[:, 0], 0.01 * rng.normal(size=n),
+                0.05 * z(feats["pd_delay"][second])]
+    fell = np.zeros(n)
+    fell[:3] = 1  # left out before the fit
+    res = {"groups": {"0.9": {"displacement": xi.tolist(), "error": np.zeros((n, 3)).tolist(), "fell": [0.0] * n},
+                      "1.8": {"displacement": xi.tolist(), "error": err.tolist(), "fell": fell.tolist()}}}
+    g = ss.explain(res, feats)["1.8"]
+    assert g["n"] == n - 3
+    # z-scored over the 197 robots the fit sees, not the 200 above: the x law stays linear in the regressors
+    assert g["cv_r2"][0] > 0.99 and g["cv_r2"][2] > 0.99 and g["cv_r2"][1] < 0.05
+    assert g["top"][0][1] == "base_mass" and {name for _, name in g["top"]} <= {"base_mass", "pd_delay", "com_x"}
+    assert g["left"][1] < 0.01 * g["affine"][1] and g["left"][0] < 0.2 * g["affine"][0]  # y noise stays
+    assert "| 1.8 | 197 |" in ss.table({"1.8": g})
+    with pytest.raises(ValueError, match="group 0.9 has no per-robot `error`"):
+        ss.explain({"groups": {"0.9": {"displacement": xi.tolist(), "fell": [0.0] * n}}}, feats, "m.json")
+    with pytest.raises(ValueError, match="more robots than the 400 rebuilt"):
+        ss.explain({"groups": {str(t): res["groups"]["0.9"] for t in (1, 2, 3)}}, feats, "m.json")
