@@ -72,11 +72,18 @@ def is_standing(xi, cfg: CommandConfig, xp=jnp):
 def sample_command(key, cfg: CommandConfig, standing_prob: float | None = None):
     """One (xi, T): velocities uniform in their ranges, T uniform then rounded to a multiple of T_g,
     displacement = velocity * T; zeroed (a standing period) with probability standing_prob (default:
-    cfg's)."""
+    cfg's). With cfg.edge_fraction > 0 that share of the velocity triples is drawn from the arcsine
+    distribution over the ranges instead (at 0 the draws, keys included, are the uniform sampler's)."""
     kv, kt, ks = jax.random.split(key, 3)
     lo = jnp.array([cfg.vx_range[0], cfg.vy_range[0], cfg.wz_range[0]])
     hi = jnp.array([cfg.vx_range[1], cfg.vy_range[1], cfg.wz_range[1]])
-    vel = jax.random.uniform(kv, (3,), minval=lo, maxval=hi)
+    if cfg.edge_fraction > 0:  # a static choice: the default keeps its key stream
+        kv, ke, kb = jax.random.split(kv, 3)
+        u = jnp.where(jax.random.uniform(ke) < cfg.edge_fraction, jax.random.beta(kb, 0.5, 0.5, (3,)),
+                      jax.random.uniform(kv, (3,)))
+        vel = lo + u * (hi - lo)
+    else:
+        vel = jax.random.uniform(kv, (3,), minval=lo, maxval=hi)
     t = jax.random.uniform(kt, (), minval=cfg.duration_range[0], maxval=cfg.duration_range[1])
     T = jnp.maximum(jnp.round(t / cfg.gait_period), 1.0) * cfg.gait_period
     stand = jax.random.uniform(ks) < (cfg.standing_prob if standing_prob is None else standing_prob)

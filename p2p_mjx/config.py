@@ -96,10 +96,18 @@ class CommandConfig(_Validated):
     # pose at rest against the move's target, which the published targets forget at the move's end:
     # the heading term, the critic's 2 (p_hat - p) and RewardWeights.rest_position then see it.
     hold_move_target: bool = False
+    # Not in the paper (0 = uniform, as published): the share of sampled move commands whose three
+    # velocities are drawn from the arcsine distribution (Beta(1/2, 1/2)) over their ranges instead,
+    # which puts 41 % of them in the outer fifth of each range where uniform puts 20 %. The default
+    # policy's largest errors are at the range edges (docs/BENCHMARKS.md, "Where the default policy's
+    # error is"). Training only: the protocols draw their moves uniformly whatever this is.
+    edge_fraction: float = 0.0
 
     def validate(self):
         for n in ("vx_range", "vy_range", "wz_range", "duration_range"):
             _range(f"CommandConfig.{n}", getattr(self, n))
+        if not 0.0 <= self.edge_fraction <= 1.0:
+            raise ConfigError(f"CommandConfig.edge_fraction: expected a share in [0, 1], got {self.edge_fraction}")
         if not 0.0 <= self.standing_prob <= 1.0:
             raise ConfigError(f"CommandConfig.standing_prob: expected a probability, got {self.standing_prob}")
         if self.correction_target not in ("moving", "end", "end_no_overrun"):

@@ -159,6 +159,33 @@ def test_sample_command_statistics():
     np.testing.assert_array_less(np.abs(v.mean(0) - (lo + hi) / 2), 4 * (hi - lo) / np.sqrt(12) / np.sqrt(m))
 
 
+def test_edge_fraction_puts_more_commands_near_the_range_edges():
+    """edge_fraction=1: every velocity from the arcsine law over its range, whose outer fifth (a tenth at
+    each end) holds 2 x (2/pi) asin(sqrt(0.1)) = 0.410 of the draws (uniform: 0.2); 0.5: half-way,
+    0.305; 0 is the uniform sampler, draw for draw. Ranges are respected; a share outside [0, 1] is
+    refused by name."""
+    keys = jax.random.split(jax.random.PRNGKey(5), 20000)
+    lo, hi = np.array([-0.4, -0.4, -0.6]), np.array([0.6, 0.4, 0.6])
+
+    def outer(frac):
+        cfg = CommandConfig(edge_fraction=frac, standing_prob=0.0)
+        xi, T = jax.jit(jax.vmap(lambda k: commands.sample_command(k, cfg)))(keys)
+        u = (np.asarray(xi) / np.asarray(T)[:, None] - lo) / (hi - lo)
+        assert np.all(u >= -1e-5) and np.all(u <= 1 + 1e-5)
+        return float(np.mean((u < 0.1) | (u > 0.9))), np.asarray(xi)
+
+    full = 2 * (2 / np.pi) * np.arcsin(np.sqrt(0.1))
+    se = np.sqrt(0.41 * 0.59 / (3 * len(keys)))  # 60000 axis draws (not independent across a triple's axes)
+    assert abs(outer(1.0)[0] - full) < 6 * se and abs(outer(0.5)[0] - (full + 0.2) / 2) < 6 * se
+    base = CommandConfig(standing_prob=0.0)
+    xi0 = np.asarray(jax.vmap(lambda k: commands.sample_command(k, base)[0])(keys))
+    share0, xi_zero = outer(0.0)
+    assert abs(share0 - 0.2) < 6 * se and np.array_equal(xi_zero, xi0)
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ConfigError, match="CommandConfig.edge_fraction"):
+            CommandConfig(edge_fraction=bad)
+
+
 def test_standing_prob_configurable():
     cfg = CommandConfig(standing_prob=0.8)
     xi, _ = jax.vmap(lambda k: commands.sample_command(k, cfg))(jax.random.split(jax.random.PRNGKey(4), 10000))
