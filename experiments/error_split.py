@@ -60,14 +60,13 @@ def settle_change(err_end, err_rest) -> dict:
 
 def split_group(xi, err, fell=None, err_end=None) -> dict:
     """The split of one group: xi, err (n, 3); fallen robots (`fell` > 0) and NaN rows are dropped.
-    err_end (n, 3), optional: the errors at the period end, for `settle_change`."""
+    err_end (n, 3), optional: the errors at the period end, for `settle_change` (over the robots whose
+    both errors are finite; the other tables do not depend on it)."""
     xi, err = np.asarray(xi, np.float64), np.asarray(err, np.float64)
     ok = np.all(np.isfinite(err), axis=-1)
     if fell is not None:
         ok &= ~(np.asarray(fell, np.float64) > 0)
-    if err_end is not None:
-        err_end = np.asarray(err_end, np.float64)
-        ok &= np.all(np.isfinite(err_end), axis=-1)
+    end_ok = np.all(np.isfinite(np.asarray(err_end, np.float64)), axis=-1)[ok] if err_end is not None else None
     xi, e = xi[ok], err[ok]
     n = len(e)
     if n < 5:  # the affine fit has 4 coefficients per axis
@@ -83,13 +82,14 @@ def split_group(xi, err, fell=None, err_end=None) -> dict:
     dist = np.linalg.norm(xi[:, :2], axis=-1)
     edges = np.quantile(dist, [0.0, 0.25, 0.5, 0.75, 1.0])
     quarter = np.clip(np.searchsorted(edges, dist, side="right") - 1, 0, 3)  # the largest in the last
-    by_distance = [(float(edges[q]), float(edges[q + 1]), *means(e_aff[quarter == q])) for q in range(4)
-                   if np.any(quarter == q)]
+    by_distance = [(float(edges[q]), float(edges[q + 1]),
+                    *(means(e_aff[quarter == q]) if np.any(quarter == q) else (float("nan"), float("nan"))))
+                   for q in range(4)]  # a quarter emptied by ties stays in its column, as NaN
     out = {"n": n, "gains": gains.tolist(), "raw": means(e), "gain_removed": means(e_gain),
            "affine_removed": means(e_aff), "mean_e": e.mean(0).tolist(),
            "se_e": (e.std(0, ddof=1) / np.sqrt(n)).tolist(), "by_distance": by_distance}
-    if err_end is not None:
-        out["settle"] = settle_change(err_end[ok], e)
+    if err_end is not None and end_ok.sum() >= 2:  # over the robots with both errors
+        out["settle"] = settle_change(np.asarray(err_end, np.float64)[ok][end_ok], e[end_ok])
     return out
 
 

@@ -34,7 +34,7 @@
 #                      of this job's checkpoints at multiples of k updates, the last apart (that is policy.npz), as
 #                      exports.tgz.* (policy_u<update>.npz; ~2.6 MB each), for weight averages of one stretch of
 #                      training; skipped, and said so, where it would take what comes back past HANDBACK_MIB (62,
-#                      less 14 without NO_CACHE_TAR=1)
+#                      less 14 without NO_CACHE_TAR=1, less 2 with EVAL_N) or past 8 files, or an export failed
 #   SKIP_INSTALL=1     the wheels are already in /tmp/site (a warm machine)
 # Carried: .whl/ (gpu wheels), .bench/ (shared bench harnesses), .carry/<RUN_NAME>/run.tgz.* or
 # .carry/run.tgz.* (a previous job's run),
@@ -134,7 +134,9 @@ elif [ -n "${INIT:-}" ]; then
   src=$(unpack_src INIT "$INIT" runs/init_$RN 2>&1) || { echo "$src"; exit 1; }
   ARGS="$ARGS --init_from $src"; fi
 [ "$ARGS" = --resume ] && [ -n "${GIN_PARAMS:-}${GIN:-}" ] && echo "note: $RUN resumes with its saved config; GIN/GIN_PARAMS are ignored"
-numeric_ckpts() { ls $RUN/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n; }
+numeric_ckpts() { ls $RUN/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n; }  # not orbax's tmp folders
+if [ "${EXPORT_EVERY:-0}" != 0 ] && ! [[ "$EXPORT_EVERY" =~ ^[1-9][0-9]*$ ]]; then
+  echo "EXPORT_EVERY=$EXPORT_EVERY: expected a positive whole number of updates"; exit 1; fi
 if [ "${TRAIN_MIN:-0}" != 0 ]; then
   start=$(numeric_ckpts | tail -1); start=${start:-0}  # this job's checkpoints are those after it
   KEEP=; [ "${EXPORT_EVERY:-0}" != 0 ] && KEEP="--keep_checkpoints 0"
@@ -149,7 +151,7 @@ for r in rows[:: max(len(rows) // 15, 1)] + rows[-1:]:
     print({k: f"{float(r[k]):.4g}" for k in keys if k in r and r[k]})
 PY
   cp $RUN/metrics.csv $OUT/metrics.csv
-  last=$(ls $RUN/checkpoints | sort -n | tail -1)
+  last=$(numeric_ckpts | tail -1)
   (cd runs && tar cz $RN/config.json $RN/metrics.csv $RN/checkpoints/$last) | split -b 15M - $OUT/run.tgz.
   python3 -m p2p_mjx.cli export $RUN --out $OUT/policy.npz 2>&1 | quiet
   if [ "${EXPORT_EVERY:-0}" != 0 ]; then
@@ -158,13 +160,22 @@ PY
     if [ -z "$steps" ]; then echo "EXPORT_EVERY=$EXPORT_EVERY: no checkpoint of this job to export besides the last ($last)"
     else
       stamp "export updates$steps"
-      EX=runs/exports_$RN; rm -rf $EX
+      EX=runs/exports_$RN; rm -rf $EX runs/exports.tgz
       python3 -m p2p_mjx.cli export $RUN --out $EX --steps $steps 2>&1 | quiet | grep -v '^wrote'
-      (cd $EX && tar cz policy_u*.npz) > runs/exports.tgz
-      room=$(( ${HANDBACK_MIB:-62} * 1048576 )); [ "${NO_CACHE_TAR:-0}" = 1 ] || room=$(( room - 14 * 1048576 ))
-      used=$(cat $OUT/* 2>/dev/null | wc -c); size=$(wc -c < runs/exports.tgz)
-      if [ $((used + size)) -le $room ]; then split -b 15M - $OUT/exports.tgz. < runs/exports.tgz; echo "exports.tgz: updates$steps"
-      else echo "EXPORT_EVERY: exports not handed back: $(( (used + size) / 1048576 )) MiB would pass the hand-back limit; raise EXPORT_EVERY"; fi
+      missing=; for u in $steps; do [ -f $EX/policy_u$u.npz ] || missing="$missing $u"; done
+      if [ -n "$missing" ]; then echo "EXPORT_EVERY: the export of updates$missing failed; no exports handed back"
+      elif ! (cd $EX && tar cz policy_u*.npz) > runs/exports.tgz; then echo "EXPORT_EVERY: packing the exports failed; none handed back"
+      else
+        # what comes back: at most HANDBACK_MIB (62) MiB, 14 of them held for jaxcache.tgz unless NO_CACHE_TAR=1,
+        # and at most 8 files, one held for jaxcache.tgz and two for EVAL_N's eval_single (written after this)
+        room=$(( ${HANDBACK_MIB:-62} * 1048576 )); slots=8; [ "${NO_CACHE_TAR:-0}" = 1 ] || { room=$(( room - 14 * 1048576 )); slots=7; }
+        [ "${EVAL_N:-0}" != 0 ] && { room=$(( room - 2 * 1048576 )); slots=$((slots - 2)); }
+        used=$(cat $OUT/* 2>/dev/null | wc -c); size=$(wc -c < runs/exports.tgz)
+        files=$(( $(ls $OUT | wc -l) + (size + 15728639) / 15728640 ))
+        if [ $((used + size)) -le $room ] && [ $files -le $slots ]; then
+          split -b 15M - $OUT/exports.tgz. < runs/exports.tgz; echo "exports.tgz: updates$steps"
+        else echo "EXPORT_EVERY: exports not handed back: $(( (used + size) / 1048576 )) MiB in $files files would pass the hand-back limit ($(( room / 1048576 )) MiB, $slots files); raise EXPORT_EVERY"; fi
+      fi
       rm -f runs/exports.tgz
     fi
   fi

@@ -12,8 +12,8 @@ run's row. `--by-turn 0 0.5 1 1.5 inf` also splits the pooled differences by the
 (rad) into those bands (`sweep_report.paired_by_turn`). Where both files name the host that ran them
 (`device`, recorded since 2026-12-25) and the hosts differ, a note says so: MJX's rollouts of one policy
 differ per robot between CPU models, so the per-robot differences then hold the hosts' part too (the
-paired standard error takes it in; on the default policy it shifted no paired mean, docs/BENCHMARKS.md,
-"Where the default policy's error is").
+paired standard error takes it in; on the default policy it shifted neither pooled mean,
+docs/BENCHMARKS.md, "Where the default policy's error is").
 """
 from __future__ import annotations
 

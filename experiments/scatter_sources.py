@@ -10,7 +10,9 @@ rollout is not run again). Per duration group, over the robots that stood, the e
 robot's randomized parameters: mean kp and kd scale, PD delay, base mass, base COM offset (x, y, z),
 log ground friction and mean joint friction, each also times the commanded displacement on that axis
 (a drift that grows with the walk), beside the command itself. Every fit is scored on robots it did not see (two folds: even and
-odd robots), so a number above 0 is explanation, not fitting noise:
+odd robots), so fitting noise does not pass for explanation; a held-out R2 within a few hundredths of 0,
+either side, is what no relation gives (the residual and the features' z-scores use both folds, a small
+leak in its favour):
 
 - `cv R2 x / y / heading`: the held-out share of each residual component's variance the parameters
   explain together;

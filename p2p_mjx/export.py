@@ -42,7 +42,7 @@ def run(args) -> int:
     load_config(args.run_dir)  # a missing run or config is named as for one export
     have = Checkpointer(args.run_dir, read_only=True).all_steps()
     missing = [u for u in args.steps if u not in have]
-    if missing:  # before writing any: a bad list leaves nothing half done
+    if missing:  # refused before any file is written (each file itself is written atomically)
         raise UserError(f"{args.run_dir}: no checkpoint at update {missing} (have {have})")
     folder.mkdir(parents=True, exist_ok=True)
     for u in dict.fromkeys(args.steps):

@@ -162,7 +162,7 @@ def test_sample_command_statistics():
 def test_edge_fraction_puts_more_commands_near_the_range_edges():
     """edge_fraction=1: every velocity from the arcsine law over its range, whose outer fifth (a tenth at
     each end) holds 2 x (2/pi) asin(sqrt(0.1)) = 0.410 of the draws (uniform: 0.2); 0.5: half-way,
-    0.305; 0 is the uniform sampler, draw for draw. Ranges are respected; a share outside [0, 1] is
+    0.305; 0 is the uniform sampler as it was before the option, draw for draw. Ranges are respected; a share outside [0, 1] is
     refused by name."""
     keys = jax.random.split(jax.random.PRNGKey(5), 20000)
     lo, hi = np.array([-0.4, -0.4, -0.6]), np.array([0.6, 0.4, 0.6])
@@ -177,8 +177,15 @@ def test_edge_fraction_puts_more_commands_near_the_range_edges():
     full = 2 * (2 / np.pi) * np.arcsin(np.sqrt(0.1))
     se = np.sqrt(0.41 * 0.59 / (3 * len(keys)))  # 60000 axis draws (not independent across a triple's axes)
     assert abs(outer(1.0)[0] - full) < 6 * se and abs(outer(0.5)[0] - (full + 0.2) / 2) < 6 * se
-    base = CommandConfig(standing_prob=0.0)
-    xi0 = np.asarray(jax.vmap(lambda k: commands.sample_command(k, base)[0])(keys))
+
+    def uniform_sampler(key):  # sample_command as it was before edge_fraction (its key use included)
+        kv, kt, ks = jax.random.split(key, 3)
+        vel = jax.random.uniform(kv, (3,), minval=jnp.array([-0.4, -0.4, -0.6]), maxval=jnp.array([0.6, 0.4, 0.6]))
+        t = jax.random.uniform(kt, (), minval=0.45, maxval=4.05)
+        T = jnp.maximum(jnp.round(t / 0.9), 1.0) * 0.9
+        return vel * T
+
+    xi0 = np.asarray(jax.jit(jax.vmap(uniform_sampler))(keys))
     share0, xi_zero = outer(0.0)
     assert abs(share0 - 0.2) < 6 * se and np.array_equal(xi_zero, xi0)
     for bad in (-0.1, 1.5):

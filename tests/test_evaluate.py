@@ -376,7 +376,8 @@ def test_single_p2p_keeps_its_earlier_api(policy, all_out, tmp_path):
     np.testing.assert_allclose(np.abs(e[:, 2]), g["heading_err"], rtol=1e-6)
     gain_x = np.sum((xi[:, 0] + e[:, 0]) * xi[:, 0]) / np.sum(xi[:, 0] ** 2)
     assert abs(gain_x - g["gain_x"]) < 1e-6
-    assert res["device"].startswith("cpu: ") and "cores" in res["device"]  # the host, for pairings across hosts
+    # the host, for pairings across hosts: "cpu: <model> (<vector unit>), N cores", or the accelerator's kind
+    assert res["device"].startswith(("cpu: ", "gpu: ", "cuda: ", "rocm: ", "tpu: ")) and len(res["device"]) > 6
     evaluate.write(res, tmp_path)
     assert (tmp_path / "table.md").read_text().startswith("| T_c")
 

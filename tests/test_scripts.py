@@ -195,7 +195,8 @@ done
 case "$*" in
   *" train "*) for u in $STUB_UPDATES; do mkdir -p $rd/checkpoints/$u; echo x > $rd/checkpoints/$u/state; done
                echo update > $rd/metrics.csv ;;
-  *" export "*) if [ -n "$steps" ]; then mkdir -p $out; for u in $steps; do echo "npz $u" > $out/policy_u$u.npz; done
+  *" export "*) if [ -n "$steps" ]; then mkdir -p $out; [ -n "${STUB_FAIL_EXPORT:-}" ] && exit 1
+                  for u in $steps; do head -c "${STUB_NPZ_BYTES:-8}" /dev/urandom > $out/policy_u$u.npz; done
                 else echo npz > "$out"; fi ;;
 esac
 '''
@@ -233,8 +234,28 @@ def test_job_export_every_hands_back_this_jobs_checkpoints_at_multiples(tmp_path
     assert not list(out.glob("exports.tgz.*"))
     r = _job(tmp_path, EXPORT_EVERY="1000", **{**env, "STUB_UPDATES": "450 500"})
     assert "EXPORT_EVERY=1000: no checkpoint of this job to export besides the last (500)" in r.stdout
-    r = _job(tmp_path, EXPORT_EVERY="50", HANDBACK_MIB="0", **{**env, "STUB_UPDATES": "550 600 650"})
-    assert "EXPORT_EVERY: exports not handed back" in r.stdout and not list(out.glob("exports.tgz.*"))
+    # warm machine again: only this job's checkpoints after its start (500), the last (650) apart
+    r = _job(tmp_path, EXPORT_EVERY="50", **{**env, "STUB_UPDATES": "550 600 650"})
+    assert "exports.tgz: updates 550 600" in r.stdout, r.stdout
+    # the room: two 3 MiB exports (incompressible) fit 20 MiB, not the 6 left with 14 held for jaxcache
+    big = {**env, "STUB_NPZ_BYTES": str(3 << 20), "HANDBACK_MIB": "20"}
+    for f in out.iterdir():
+        f.unlink()
+    r = _job(tmp_path, EXPORT_EVERY="50", **{**big, "STUB_UPDATES": "700 750 800"})
+    assert "exports.tgz: updates 700 750" in r.stdout and (out / "exports.tgz.aa").stat().st_size > 6 << 20
+    for f in out.iterdir():
+        f.unlink()
+    r = _job(tmp_path, EXPORT_EVERY="50", **{**big, "NO_CACHE_TAR": "0", "STUB_UPDATES": "850 900 950"})
+    assert "exports not handed back" in r.stdout and "(6 MiB, 7 files)" in r.stdout
+    assert not list(out.glob("exports.tgz.*"))
+    # a failed export is said so, and nothing is handed back for it
+    r = _job(tmp_path, EXPORT_EVERY="50", STUB_FAIL_EXPORT="1", **{**env, "STUB_UPDATES": "1000 1050 1100"})
+    assert "the export of updates 1000 1050 failed" in r.stdout and not list(out.glob("exports.tgz.*"))
+    # a fresh run (INIT, no checkpoints yet): its start is 0
+    r = _job(tmp_path, EXPORT_EVERY="50", INIT=str(packed), **{**env, "RUN_NAME": "fresh", "STUB_UPDATES": "50 100"})
+    assert "exports.tgz: updates 50" in r.stdout, r.stdout
+    r = _job(tmp_path, EXPORT_EVERY="050", **env)
+    assert r.returncode == 1 and "EXPORT_EVERY=050: expected a positive whole number" in r.stdout
 
 
 def test_progress_profile_reads_a_slow_walk(tmp_path):
