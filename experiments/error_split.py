@@ -21,7 +21,10 @@ robots by commanded distance |xi_xy| (does the scatter grow with the walk, as a 
 where the file has `error_end` (the same error at the period end, before the settle), a third: the
 mean errors at the period end and at rest, the mean per-robot change over the settle with its standard
 error, and the shares of robots whose position error fell or rose by more than 1 cm over it (does the
-stand after a move correct it?). `--plot`: the signed x and heading errors against the commanded x
+stand after a move correct it?); and a fourth: the share of the group's summed position error that its
+robots with the 10 % largest and 10 % smallest commanded x carry, and of its summed heading error those
+with the extreme 20 % of commanded heading carry (a fifth of the robots each; do the range edges hold
+more than their share?). `--plot`: the signed x and heading errors against the commanded x
 and heading, per group, with their means in ten bins of the command (is the response non-linear?).
 """
 from __future__ import annotations
@@ -85,7 +88,14 @@ def split_group(xi, err, fell=None, err_end=None) -> dict:
     by_distance = [(float(edges[q]), float(edges[q + 1]),
                     *(means(e_aff[quarter == q]) if np.any(quarter == q) else (float("nan"), float("nan"))))
                    for q in range(4)]  # a quarter emptied by ties stays in its column, as NaN
-    out = {"n": n, "gains": gains.tolist(), "raw": means(e), "gain_removed": means(e_gain),
+    pos, head = np.linalg.norm(e[:, :2], axis=-1), np.abs(e[:, 2])
+
+    def edge_share(v, err):  # the robots in the outer fifth of v by rank (10 % at each end)
+        lo, hi = np.quantile(v, [0.1, 0.9])
+        return float(err[(v < lo) | (v > hi)].sum() / err.sum()) if err.sum() > 0 else float("nan")
+
+    out = {"n": n, "edge_share": (edge_share(xi[:, 0], pos), edge_share(xi[:, 2], head)),
+           "gains": gains.tolist(), "raw": means(e), "gain_removed": means(e_gain),
            "affine_removed": means(e_aff), "mean_e": e.mean(0).tolist(),
            "se_e": (e.std(0, ddof=1) / np.sqrt(n)).tolist(), "by_distance": by_distance}
     if err_end is not None and end_ok.sum() >= 2:  # over the robots with both errors
@@ -124,6 +134,12 @@ def table(s: dict) -> str:
         if "by_distance" in r:
             rows.append(f"| {t} | " + " | ".join(f"{lo:.2f}-{hi:.2f} m: {p:.3f} / {h:.3f}"
                                                   for lo, hi, p, h in r["by_distance"]) + " |")
+    rows += ["", "Share of the summed error carried by the fifth of the robots at the command's extremes "
+             "(10 % at each end; a fifth if the edges held their share):", "",
+             "| T_c (s) | position, by commanded x | heading, by commanded heading |", "|---|---|---|"]
+    for t, r in s.items():
+        if "edge_share" in r:
+            rows.append(f"| {t} | {r['edge_share'][0]:.1%} | {r['edge_share'][1]:.1%} |")
     if any("settle" in r for r in s.values()):
         rows += ["", "Over the settle (period end -> rest, the same robots):", "",
                  "| T_c (s) | position m: end, rest, change (se) | heading rad: end, rest, change (se) | "

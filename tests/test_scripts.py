@@ -896,6 +896,10 @@ def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, cap
     assert np.allclose(a["affine_removed"], 0, atol=1e-12)
     # quarters by |xi_xy| = |x| (0, 0.2, 0.2, 0.3, 0.4, 0.6): edges 0.2, 0.25, 0.375 between them
     assert [round(lo, 3) for lo, *_ in a["by_distance"]] == [0.0, 0.2, 0.25, 0.375]
+    # the extremes by rank: x below its 10 % quantile (-0.2, of -0.2 0 0.2 0.3 0.4 0.6: q10 = -0.1) or above
+    # its 90 % (0.5): robots 3 and 4, |e| 0.1 + 0.3 of 0.85 in all; heading q10 -0.15, q90 0.4: robots 2
+    # and 5, 0.1 + 0.25 of 0.6
+    assert np.allclose(a["edge_share"], [0.4 / 0.85, 0.35 / 0.6])
     assert b["n"] == 5 and np.allclose(b["raw"], [0.1, 0.05]) and np.allclose(b["affine_removed"], 0, atol=1e-12)
     assert np.allclose(b["mean_e"], [0.1, 0.0, 0.05]) and np.allclose(b["se_e"], 0, atol=1e-12)
     assert "settle" not in a  # no error_end: no settle table
