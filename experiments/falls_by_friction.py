@@ -24,19 +24,13 @@ import numpy as np
 def robot_friction(env_cfg, seed: int, n: int, lowest_foot: bool = False) -> np.ndarray:
     """Ground friction of each of the single protocol's n robots (groups in order, as `evaluate.single`);
     lowest_foot: the lower of its two feet's values (under friction_per_foot; else the same value)."""
-    import jax
-
     from p2p_mjx import evaluate
-    from p2p_mjx.env import P2PEnv
     from p2p_mjx.robot import robot_spec
 
-    _, k_sim = evaluate.single_keys(seed)
-    keys = evaluate.robot_keys(evaluate.sim_seed(k_sim), n)
-    env = P2PEnv(evaluate.protocol_config(env_cfg))
     if not lowest_foot:
-        return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).params.ground_friction))(keys))
+        return np.asarray(evaluate.single_robot_params(env_cfg, seed, n, lambda p: p.ground_friction))
     feet = list(robot_spec().foot_geom_ids)
-    return np.asarray(jax.jit(jax.vmap(lambda k: env.reset(k).params.geom_friction[feet, 0].min()))(keys))
+    return np.asarray(evaluate.single_robot_params(env_cfg, seed, n, lambda p: p.geom_friction[feet, 0].min()))
 
 
 def per_robot(res: dict, label: str) -> tuple[np.ndarray, np.ndarray]:

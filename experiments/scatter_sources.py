@@ -55,20 +55,14 @@ def robot_features(env_cfg, seed: int, n: int) -> dict[str, np.ndarray]:
     import jax
 
     from p2p_mjx import evaluate
-    from p2p_mjx.env import P2PEnv
 
-    _, k_sim = evaluate.single_keys(seed)
-    keys = evaluate.robot_keys(evaluate.sim_seed(k_sim), n)
-    env = P2PEnv(evaluate.protocol_config(env_cfg))
-
-    def one(k):
-        p = env.reset(k).params
+    def one(p):
         return {"kp_scale": p.kp_scale.mean(), "kd_scale": p.kd_scale.mean(), "pd_delay": p.pd_delay.astype(float),
                 "base_mass": p.base_mass, "com_x": p.com_offset[0], "com_y": p.com_offset[1],
                 "com_z": p.com_offset[2], "log_friction": jax.numpy.log(p.ground_friction),
                 "joint_friction": p.dof_frictionloss[6:].mean()}  # the 12 actuated joints (6 free-joint dofs first)
 
-    return {k: np.asarray(v, np.float64) for k, v in jax.jit(jax.vmap(one))(keys).items()}
+    return {k: np.asarray(v, np.float64) for k, v in evaluate.single_robot_params(env_cfg, seed, n, one).items()}
 
 
 def _design(F: np.ndarray, xi: np.ndarray, c: int) -> np.ndarray:

@@ -198,6 +198,14 @@ def robot_keys(seed: int, n: int) -> np.ndarray:
     return np.asarray(jax.random.split(jax.random.PRNGKey(seed), n))
 
 
+def single_robot_params(env_cfg: EnvConfig, seed: int, n: int, fn):
+    """`fn(params)` of each of the single protocol's n robots (groups in order, as `single`), vmapped:
+    the robots rebuilt from the seed alone (`robot_keys` of its rollout seed), their rollout not run."""
+    _, k_sim = single_keys(seed)
+    env = P2PEnv(protocol_config(env_cfg))
+    return jax.jit(jax.vmap(lambda k: fn(env.reset(k).params)))(robot_keys(sim_seed(k_sim), n))
+
+
 def simulate(pol: NumpyPolicy, env_cfg: EnvConfig, xis, Ts, *, seed: int = 0, stand_s: float = 0.9,
              tail_s: float = 1.0, batch: int = 4096, mu=None, payload=None, gain=None, push=None,
              push_step=None, progress: bool | None = None) -> dict:
