@@ -58,11 +58,23 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
         path = xp.sum((p_end - xy) * d_w, axis=-1) / xp.maximum(xp.sum(d_w * d_w, axis=-1), 1e-12)
         turn = (th_end - yaw) * th0 / xp.maximum(th0 * th0, 1e-12)
         pace_xy, pace_yaw = xp.clip(path / left, 0.0, 1.0), xp.clip(turn / left, 0.0, 1.0)
-    v_des = (pace_xy * d_w / T0 + xp.clip((p_end if to_end else p_hat) - xy, -c, c)) * moving
+    if cfg.correction_target == "time_to_go":
+        # the pace plus the lag behind the schedule's point now (phi, not the one-step-ahead p_hat)
+        # over the time left, this step included: (p_end - p) / t_left, the rate that lands on the end
+        # target at the period's end, while t_left is above the floor; the floor bounds the gain in
+        # the last steps, and on the schedule it stays the pace to the end. Per axis anything from a
+        # stop to the pace, and at most the other forms' clip beyond that
+        rem = xp.maximum(T0 * (1.0 - phi), cfg.time_to_go_floor)
+        pace = d_w / T0
+        lag_xy, lag_yaw = start_xy + d_w * phi - xy, start_yaw + th0 * phi - yaw
+        v_des = xp.clip(pace + lag_xy / rem, xp.minimum(pace, 0.0) - c, xp.maximum(pace, 0.0) + c) * moving
+        w_des = xp.clip(th0 / T0 + lag_yaw / rem, -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
+    else:
+        v_des = (pace_xy * d_w / T0 + xp.clip((p_end if to_end else p_hat) - xy, -c, c)) * moving
+        w_des = xp.clip(pace_yaw * th0 / T0 + cfg.yaw_correction_gain * ((th_end if to_end else th_hat) - yaw),
+                        -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
     a = cfg.target_lowpass
     v_f_new = a * v_f + (1 - a) * v_des
-    w_des = xp.clip(pace_yaw * th0 / T0 + cfg.yaw_correction_gain * ((th_end if to_end else th_hat) - yaw),
-                    -cfg.yaw_rate_clip, cfg.yaw_rate_clip) * moving
     w_f_new = a * w_f + (1 - a) * w_des
     return p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import pathlib
 import typing
 
@@ -82,9 +83,13 @@ class CommandConfig(_Validated):
     # Where v_des and w_des correct toward (REFERENCE.md §4): "moving" (the reference code) the moving
     # point p_hat, th_hat; "end" (the paper's eq. 9-10) the period's end target p_end, th_end; not in
     # either, "end_no_overrun": as "end", with the pace term d_w / T0 (th0 / T0) asked only while the
-    # robot is behind the schedule (docs/METHOD.md). The clips above apply to all three; the paper
-    # writes none (bind them large to read it literally).
+    # robot is behind the schedule (docs/METHOD.md); "time_to_go": the pace plus the lag behind the
+    # schedule over the time left (at least time_to_go_floor s), i.e. the rate that reaches p_end,
+    # th_end at the period's end (per axis between a stop and the pace, pos_correction_clip beyond).
+    # The clips above apply to all four (yaw_correction_gain not to "time_to_go"); the paper writes
+    # none (bind them large to read it literally).
     correction_target: str = "moving"
+    time_to_go_floor: float = 0.45  # s, half a gait period: a lag is asked back over at least one footstep
     target_lowpass: float = 0.55  # v_f <- a v_f + (1 - a) v_des
     # False: a reset starts with a standing period (REFERENCE.md §8). True: with a sampled moving command,
     # as the public reference code does; while early episodes are shorter than a standing period (~2 s)
@@ -110,9 +115,11 @@ class CommandConfig(_Validated):
             raise ConfigError(f"CommandConfig.edge_fraction: expected a share in [0, 1], got {self.edge_fraction}")
         if not 0.0 <= self.standing_prob <= 1.0:
             raise ConfigError(f"CommandConfig.standing_prob: expected a probability, got {self.standing_prob}")
-        if self.correction_target not in ("moving", "end", "end_no_overrun"):
-            raise ConfigError("CommandConfig.correction_target: expected 'moving', 'end' or 'end_no_overrun', "
-                              f"got {self.correction_target!r}")
+        if self.correction_target not in ("moving", "end", "end_no_overrun", "time_to_go"):
+            raise ConfigError("CommandConfig.correction_target: expected 'moving', 'end', 'end_no_overrun' or "
+                              f"'time_to_go', got {self.correction_target!r}")
+        if not (math.isfinite(self.time_to_go_floor) and self.time_to_go_floor > 0):
+            raise ConfigError(f"CommandConfig.time_to_go_floor: expected a time > 0 s, got {self.time_to_go_floor!r}")
         if self.gait_period <= 0 or self.duration_range[1] < self.gait_period / 2:
             raise ConfigError("CommandConfig.duration_range: must allow at least one gait period")
 

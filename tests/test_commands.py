@@ -294,9 +294,91 @@ def test_end_no_overrun_a_pure_turn_and_a_pure_walk():
     np.testing.assert_allclose(np.asarray(out[4]), [0.9 / 1.8 + 0.4, 0.0], atol=1e-6)  # behind: pace + clip
 
 
+@pytest.mark.parametrize("xp", [np, jnp], ids=["numpy", "jax"])
+def test_time_to_go_asks_what_lands_on_the_end_target_at_the_period_end(xp):
+    """The hand case's move (start (1, 2), yaw pi/2, d_w = (-0.5, 1.0), th0 = 0.6, T0 = 1.8, phi 0.5:
+    0.9 s to go, this step included) under "time_to_go"."""
+    cfg = dataclasses.replace(CFG, correction_target="time_to_go")
+    pace, pace_yaw = np.array([-0.277778, 0.555556]), 0.6 / 1.8
+
+    def run(xy, yaw, phi=0.5, xi=(1.0, 0.5, 0.6)):
+        out = commands.processed_targets(xp.asarray(xi), xp.float32(1.8), xp.float32(phi), xp.asarray([1.0, 2.0]),
+                                         xp.float32(np.pi / 2), xp.asarray(xy), xp.float32(yaw), xp.zeros(2),
+                                         xp.float32(0.0), cfg, DT, xp)
+        return np.asarray(out[4]), float(out[5]), out
+
+    # the hand case's robot at (1, 1.5), yaw 1.0: the pace + (start + d_w phi - p) / 0.9 = (p_end - p) / 0.9
+    # = (-0.555556, 1.666667), inside [-0.677778, 0.4] on x, clipped to the pace + 0.4 = 0.955556 on y;
+    # th_end - yaw = 1.170796 over 0.9 s
+    v, w, out = run([1.0, 1.5], 1.0)
+    np.testing.assert_allclose(v, [-0.555556, 0.955556], atol=1e-5)
+    assert w == pytest.approx(1.300884, abs=1e-5)
+    np.testing.assert_allclose(np.asarray(out[0]), [0.747222, 2.505556], atol=1e-5)  # p_hat unchanged
+    # on the schedule now (at start + d_w phi, yaw_s + th0 phi): exactly the pace
+    v, w, _ = run([0.75, 2.5], np.pi / 2 + 0.3)
+    np.testing.assert_allclose(v, pace, atol=1e-5)
+    assert w == pytest.approx(pace_yaw, abs=1e-5)
+    # ahead of it, at the end target half-way: asked to stand there ("end" would ask the pace on)
+    v, w, _ = run([0.5, 3.0], np.pi / 2 + 0.6)
+    np.testing.assert_allclose(v, 0.0, atol=1e-5)
+    assert w == pytest.approx(0.0, abs=1e-5)
+    # near the period's end (phi 0.9: 0.18 s to go) the time left is floored at 0.45 s: 0.09 m and 0.09
+    # rad short of the end, the robot is 0.111803 - 0.09 = 0.021803 m ahead of the schedule along
+    # d_w / |d_w| and 0.09 - 0.06 = 0.03 rad behind it: the pace 0.621130 m/s less 0.021803 / 0.45, and
+    # 0.333333 + 0.03 / 0.45 (not 0.09 / 0.18 = 0.5 each, the leap the floor bounds)
+    u = np.array([-0.5, 1.0]) / np.sqrt(1.25)
+    v, w, _ = run(np.array([0.5, 3.0]) - 0.09 * u, np.pi / 2 + 0.6 - 0.09, phi=0.9)
+    np.testing.assert_allclose(v, (0.621130 - 0.021803 / 0.45) * u, atol=1e-5)  # 0.572678 along u
+    assert w == pytest.approx(0.333333 + 0.03 / 0.45, abs=1e-5)  # 0.4
+    # past the end target by 0.5 on x and 1 on y (0.9 s to go): back at most 0.4 beyond a stop
+    v, w, _ = run([0.0, 4.0], np.pi / 2 + 0.6 - 0.1)
+    np.testing.assert_allclose(v, [0.4, -0.4], atol=1e-5)  # raw (0.555556, -1.111111)
+    assert w == pytest.approx(0.1 / 0.9, abs=1e-5)
+    # standing: zero, whatever the pose
+    v, w, _ = run([3.0, -1.0], -0.5, xi=(0.0, 0.0, 0.0))
+    np.testing.assert_allclose(v, 0.0)
+    assert w == 0.0
+
+
+@pytest.mark.parametrize("T0", [0.9, 3.6])
+def test_time_to_go_followed_lands_on_the_end_target(T0):
+    """A robot that moves at the asked rate, v_des and w_des, lands on the end target: from the start
+    (on the schedule throughout: the pace, to the end and through the floored last 0.45 s), and after
+    standing still for the first quarter of the period (the lag, spread over the time left, shrinks
+    with it to 0.25 x 0.45 / (0.75 T0) of the move at 0.45 s to go, and the floored last 0.45 s leave
+    e^-1 of that: 6.1 % at 0.9 s, 1.5 % at 3.6 s), where the "end" form, followed from the start,
+    walks on past it."""
+    xi, start = np.array([0.6, -0.3, 0.5]), np.array([0.2, -0.1])
+
+    def follow(cfg, idle_until=0.0):
+        n = int(round(T0 / DT))
+        xy, yaw = start.copy(), 0.3
+        for k in range(n):
+            out = commands.processed_targets(xi, np.float32(T0), np.float32(k / n), start, np.float32(0.3), xy,
+                                             np.float32(yaw), np.zeros(2), np.float32(0.0), cfg, DT, np)
+            if k / n >= idle_until:
+                xy, yaw = xy + DT * np.asarray(out[4]), yaw + DT * float(out[5])
+        p_end, th_end = np.asarray(out[1]), float(out[3])
+        return np.linalg.norm(xy - p_end) / np.linalg.norm(xi[:2]), abs(yaw - th_end) / xi[2]
+
+    ttg = dataclasses.replace(CFG, correction_target="time_to_go")
+    pos, head = follow(ttg)
+    assert pos < 1e-4 and head < 1e-4
+    pos, head = follow(ttg, idle_until=0.25)
+    bound = 0.25 * 0.45 / (0.75 * T0) * np.exp(-1.0) * 1.1  # 10 % for the steps' discreteness
+    assert pos < bound and head < bound, (pos, head, bound)
+    pos, head = follow(dataclasses.replace(CFG, correction_target="end"))
+    assert pos > 0.05 and head > 0.05
+
+
+def test_time_to_go_floor_names_the_field_on_a_bad_value():
+    with pytest.raises(ConfigError, match=r"CommandConfig.time_to_go_floor: expected a time > 0 s, got 0.0"):
+        CommandConfig(time_to_go_floor=0.0)
+
+
 def test_correction_target_names_the_field_on_a_bad_value():
-    with pytest.raises(ConfigError, match="CommandConfig.correction_target: expected 'moving', 'end' or "
-                                          "'end_no_overrun', got 'final'"):
+    with pytest.raises(ConfigError, match="CommandConfig.correction_target: expected 'moving', 'end', "
+                                          "'end_no_overrun' or 'time_to_go', got 'final'"):
         CommandConfig(correction_target="final")
 
 

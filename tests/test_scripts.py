@@ -182,7 +182,7 @@ def test_ablation_job_passes_its_variants_and_hands_back_one_archive(tmp_path):
 
 
 _TRAIN_STUB = r'''#!/usr/bin/env bash
-# stands in for python3: logs its arguments; `train` writes checkpoints $STUB_UPDATES into its --run_dir,
+# stands in for python3: logs its arguments; `train` writes checkpoints $STUB_UPDATES (and a config.json) into its --run_dir,
 # `export --steps` one file per update into its --out folder, a plain `export` its --out file
 echo "$*" >> "$STUB_LOG"
 args=("$@"); out=; rd=; steps=; mode=
@@ -194,7 +194,7 @@ for ((i = 0; i < ${#args[@]}; i++)); do
 done
 case "$*" in
   *" train "*) for u in $STUB_UPDATES; do mkdir -p $rd/checkpoints/$u; echo x > $rd/checkpoints/$u/state; done
-               echo update > $rd/metrics.csv ;;
+               echo update > $rd/metrics.csv; [ -f $rd/config.json ] || echo {} > $rd/config.json ;;
   *" export "*) if [ -n "$steps" ]; then mkdir -p $out; [ -n "${STUB_FAIL_EXPORT:-}" ] && exit 1
                   for u in $steps; do head -c "${STUB_NPZ_BYTES:-8}" /dev/urandom > $out/policy_u$u.npz; done
                 else echo npz > "$out"; fi ;;
@@ -256,6 +256,31 @@ def test_job_export_every_hands_back_this_jobs_checkpoints_at_multiples(tmp_path
     assert "exports.tgz: updates 50" in r.stdout, r.stdout
     r = _job(tmp_path, EXPORT_EVERY="050", **env)
     assert r.returncode == 1 and "EXPORT_EVERY=050: expected a positive whole number" in r.stdout
+
+
+def test_job_fails_loudly_when_the_run_cannot_be_packed(tmp_path):
+    """The packed run is what the next job resumes: a split that fails ends the job with rc 1 and a
+    line naming the run, before the export; an OUT that does not exist yet is made; no OUT, an error."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    (bindir / "python3").write_text(_TRAIN_STUB)
+    (bindir / "split").write_text("#!/usr/bin/env bash\ncat > /dev/null; exit 1\n")
+    for f in ("python3", "split"):
+        (bindir / f).chmod(0o755)
+    log = tmp_path / "calls.log"
+    packed = _packed_run(tmp_path / "r.tgz", top="r", updates=(100,))
+    env = dict(PATH=f"{bindir}:/usr/bin:/bin", STUB_LOG=str(log), RUN_NAME="r", TRAIN_MIN="1", NO_CACHE_TAR="1",
+               STUB_UPDATES="150", RESUME=str(packed))
+    r = _job(tmp_path, **env)
+    assert r.returncode == 1 and "packing runs/r (update 150) into" in r.stdout and "failed" in r.stdout, r.stdout
+    assert " export " not in log.read_text()
+    (bindir / "split").unlink()  # the real split; OUT a folder not made yet
+    r = _job(tmp_path, **{**env, "OUT": str(tmp_path / "new/out"), "STUB_UPDATES": "200"})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "new/out/run.tgz.aa").stat().st_size > 0
+    r = subprocess.run(["bash", str(EXPERIMENTS / "gpu_job.sh")], cwd=tmp_path, capture_output=True, text=True,
+                       env={"PATH": "/usr/bin:/bin", "SKIP_INSTALL": "1"})
+    assert r.returncode == 1 and "OUT: the folder the job hands back" in r.stderr
 
 
 def test_progress_profile_reads_a_slow_walk(tmp_path):
