@@ -181,17 +181,6 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(v):
-    """NaN (a fall cut the move short) -> null: json.dumps would write NaN, which is not JSON."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_json_safe(x) for x in v]
-    return v
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", default=None, help="exported .npz policy (default: sim2sim's DEFAULT_POLICY)")
@@ -225,6 +214,7 @@ def main(argv=None) -> int:
           f"in {s['wall_time_s']:.1f} s")
     if a.out is not None:
         from p2p_mjx.eval_cli import host_cpu
+        from p2p_mjx.eval_metrics import clean  # NaN (a fall cut a move short) -> null
         from p2p_mjx.fileio import repo_relative, write_text_atomic
         sha = hashlib.sha256(policy_path.read_bytes()).hexdigest()[:12]
         meta = {"command": "python experiments/duration_probe.py " + shlex.join(sys.argv[1:] if argv is None else argv),
@@ -235,7 +225,7 @@ def main(argv=None) -> int:
                   f"{meta['date']}")
         a.out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(a.out / "duration_probe.md", header + "\n\n" + table + "\n")
-        write_text_atomic(a.out / "duration_probe.json", json.dumps(_json_safe({"meta": meta, "rows": rows, "pairs": pairs}), indent=1) + "\n")
+        write_text_atomic(a.out / "duration_probe.json", json.dumps(clean({"meta": meta, "rows": rows, "pairs": pairs}), indent=1) + "\n")
         print(f"wrote {a.out / 'duration_probe.md'}, {a.out / 'duration_probe.json'}")
     return 0
 
