@@ -79,9 +79,14 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
     return p_hat, p_end, th_hat, th_end, v_des, w_des, v_f_new, w_f_new, standing
 
 
-def command_obs(phi, phi_g, xi0, xi1, cfg: CommandConfig, xp=np):
-    """u = [sin 2pi phi, cos 2pi phi, sin 2pi phi_g, cos 2pi phi_g, s xi0, s xi1] (10,)."""
+def command_obs(phi, phi_g, xi0, xi1, T0, T1, cfg: CommandConfig, xp=np):
+    """u = [sin 2pi phi, cos 2pi phi, sin 2pi phi_g, cos 2pi phi_g, s xi0, s xi1] (10,); with
+    cfg.observed_command "rate", xi0 and xi1 are scaled by rate_obs_period / T0 and / T1 (each over
+    its own period; durations are >= one gait period, so never 0)."""
     s = xp.asarray(cfg.obs_scale, dtype=xp.float32)
     two_pi = 2 * np.pi
     clk = xp.stack([xp.sin(two_pi * phi), xp.cos(two_pi * phi), xp.sin(two_pi * phi_g), xp.cos(two_pi * phi_g)])
+    if cfg.observed_command == "rate":  # a static choice: the default traces as before
+        xi0 = xp.asarray(xi0) * (cfg.rate_obs_period / xp.asarray(T0))
+        xi1 = xp.asarray(xi1) * (cfg.rate_obs_period / xp.asarray(T1))
     return xp.concatenate([clk, s * xi0, s * xi1]).astype(xp.float32)

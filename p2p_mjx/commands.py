@@ -148,6 +148,6 @@ def processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg:
     return command_math.processed_targets(xi0, T0, phi, start_xy, start_yaw, xy, yaw, v_f, w_f, cfg, dt, xp)
 
 
-def command_obs(phi, phi_g, xi0, xi1, cfg: CommandConfig, xp=jnp):
+def command_obs(phi, phi_g, xi0, xi1, T0, T1, cfg: CommandConfig, xp=jnp):
     """u (10,) (see command_math.command_obs)."""
-    return command_math.command_obs(phi, phi_g, xi0, xi1, cfg, xp)
+    return command_math.command_obs(phi, phi_g, xi0, xi1, T0, T1, cfg, xp)

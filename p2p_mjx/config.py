@@ -107,6 +107,15 @@ class CommandConfig(_Validated):
     # policy's largest errors are at the range edges (docs/BENCHMARKS.md, "Where the default policy's
     # error is"). Training only: the protocols draw their moves uniformly whatever this is.
     edge_fraction: float = 0.0
+    # What u carries of the two commands (REFERENCE.md §2): "displacement" (the paper) s * xi0, s * xi1;
+    # "rate" (not in the paper) s * xi * rate_obs_period / T, the command's mean rate over its own
+    # period (xi0 over T_c, xi1 over T_c'), in units of rate_obs_period so its values stay in the
+    # displacements' range. Under "displacement" the actor learns T_c only from how fast the clock
+    # turns in its 15-frame history, and the default policy's turns follow T_c weakly (mean rate as
+    # T^-0.3..0.5; docs/BENCHMARKS.md, "Does the policy's response follow the commanded duration?");
+    # a policy that holds the observed rate until the clock wraps lands on the displacement.
+    observed_command: str = "displacement"
+    rate_obs_period: float = 1.8  # s
 
     def validate(self):
         for n in ("vx_range", "vy_range", "wz_range", "duration_range"):
@@ -118,6 +127,11 @@ class CommandConfig(_Validated):
         if self.correction_target not in ("moving", "end", "end_no_overrun", "time_to_go"):
             raise ConfigError("CommandConfig.correction_target: expected 'moving', 'end', 'end_no_overrun' or "
                               f"'time_to_go', got {self.correction_target!r}")
+        if self.observed_command not in ("displacement", "rate"):
+            raise ConfigError("CommandConfig.observed_command: expected 'displacement' or 'rate', "
+                              f"got {self.observed_command!r}")
+        if not (math.isfinite(self.rate_obs_period) and self.rate_obs_period > 0):
+            raise ConfigError(f"CommandConfig.rate_obs_period: expected a time > 0 s, got {self.rate_obs_period!r}")
         if not (math.isfinite(self.time_to_go_floor) and self.time_to_go_floor > 0):
             raise ConfigError(f"CommandConfig.time_to_go_floor: expected a time > 0 s, got {self.time_to_go_floor!r}")
         if self.gait_period <= 0 or self.duration_range[1] < self.gait_period / 2:

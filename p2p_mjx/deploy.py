@@ -257,7 +257,8 @@ class P2PController:
         s = as_sensors(sensors)
         q = np.asarray(s.q, np.float64)
         phi, phi_g = self.clocks()
-        u = command_math.command_obs(phi, phi_g, self.clock.xi0, self.clock.xi1, self.cfg.commands, xp=np)
+        u = command_math.command_obs(phi, phi_g, self.clock.xi0, self.clock.xi1, self.clock.T0, self.clock.T1,
+                                     self.cfg.commands, xp=np)
         w, x, y, z = (float(v) for v in s.quat)
         foot_pos, foot_rpy = self.foot_postures(q)
         out = np.empty(obs_lib.ACTOR_DIM, np.float32)

@@ -370,7 +370,7 @@ class P2PEnv:
     def _observe(self, state: State, meas, key) -> State:
         cfg, cmd, p = self.cfg, state.cmd, state.params
         phi, phi_g, _ = commands.clocks(cmd, cfg.commands, self.dt)
-        u = commands.command_obs(phi, phi_g, cmd.xi0, cmd.xi1, cfg.commands, jnp)
+        u = commands.command_obs(phi, phi_g, cmd.xi0, cmd.xi1, cmd.T0, cmd.T1, cfg.commands, jnp)
         sched = gait.stance_schedule(phi_g, cmd.first_leg, state.targets.standing, cfg.commands.double_support_band, jnp)
         common = dict(command=u, q=meas["q"] - self.q_default, dq=meas["dq"], action=state.ctrl.action,
                       omega=meas["omega_b"], foot_pos=meas["foot_pos_b"], foot_rpy=meas["foot_rpy"])

@@ -26,7 +26,7 @@ jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
-from p2p_mjx.config import EnvConfig, NoiseConfig, RandomizationConfig  # noqa: E402
+from p2p_mjx.config import CommandConfig, EnvConfig, NoiseConfig, RandomizationConfig  # noqa: E402
 from p2p_mjx.env import P2PEnv  # noqa: E402
 
 N_ROBOTS = 8
@@ -60,6 +60,14 @@ def env_det():
     """Randomization and noise off (deterministic) and a 0.05 s episode (5 policy steps)."""
     return Compiled(EnvConfig(episode_length_s=0.05, noise=NoiseConfig(enabled=False),
                               randomization=RandomizationConfig(enabled=False)))
+
+
+@pytest.fixture(scope="session")
+def env_det_rate():
+    """env_det with CommandConfig.observed_command "rate"."""
+    return Compiled(EnvConfig(episode_length_s=0.05, noise=NoiseConfig(enabled=False),
+                              randomization=RandomizationConfig(enabled=False),
+                              commands=CommandConfig(observed_command="rate")))
 
 
 # `--dist loadgroup` keeps each group of tests on one worker. Every file is a group of its own (whole

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from p2p_mjx import commands, gait
+from p2p_mjx import command_math, commands, gait
 from p2p_mjx.config import CommandConfig, ConfigError
 
 CFG = CommandConfig()
@@ -405,9 +405,31 @@ def test_processed_targets_zero_while_standing():
 
 
 def test_command_obs_scale():
+    # the durations do not enter the paper's u
     u = np.asarray(commands.command_obs(jnp.float32(0.25), jnp.float32(0.125), jnp.array([0.5, -0.2, 1.0]),
-                                        jnp.array([0.1, 0.3, -2.0]), CFG))
+                                        jnp.array([0.1, 0.3, -2.0]), jnp.float32(0.9), jnp.float32(3.6), CFG))
     np.testing.assert_allclose(u, [1, 0, np.sqrt(0.5), np.sqrt(0.5), 1.0, -0.4, 0.2, 0.2, 0.6, -0.4], atol=1e-6)
+
+
+@pytest.mark.parametrize("xp", [np, jnp])
+def test_command_obs_rate(xp):
+    """observed_command "rate": each command over its own period, in units of rate_obs_period (1.8 s):
+    xi0 over 0.9 s -> 2 xi0, xi1 over 3.6 s -> xi1 / 2, then the scale (2, 2, 0.2)."""
+    cfg = dataclasses.replace(CFG, observed_command="rate")
+    u = np.asarray(command_math.command_obs(xp.float32(0.25), xp.float32(0.125), xp.asarray([0.5, -0.2, 1.0]),
+                                            xp.asarray([0.1, 0.3, -2.0]), xp.float32(0.9), xp.float32(3.6), cfg, xp))
+    np.testing.assert_allclose(u, [1, 0, np.sqrt(0.5), np.sqrt(0.5), 2.0, -0.8, 0.4, 0.1, 0.3, -0.2], atol=1e-6)
+    # a standing command observes zero whatever its duration
+    u0 = np.asarray(command_math.command_obs(xp.float32(0.0), xp.float32(0.0), xp.zeros(3), xp.zeros(3),
+                                             xp.float32(0.9), xp.float32(2.7), cfg, xp))
+    np.testing.assert_array_equal(u0[4:], 0.0)
+
+
+def test_observed_command_validated():
+    with pytest.raises(ConfigError, match="observed_command"):
+        CommandConfig(observed_command="velocity")
+    with pytest.raises(ConfigError, match="rate_obs_period"):
+        CommandConfig(rate_obs_period=0.0)
 
 
 def test_scripted_commands_via_env(env_det):

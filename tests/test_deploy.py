@@ -154,7 +154,17 @@ def _sensors_of(data, r):
 def test_actor_observation_matches_mjx_env(env_det):
     """Lockstep: the env and the controller see the same physical states, commands and actions; the
     controller's whole 15-frame history equals the env's actor history at every policy step."""
-    c, env = env_det, env_det.env
+    _lockstep(env_det)
+
+
+def test_actor_observation_matches_mjx_env_rate_command(env_det_rate):
+    """The same with CommandConfig.observed_command "rate" (u holds xi0 / T0 and xi1 / T1, scaled)."""
+    assert env_det_rate.env.cfg.commands.observed_command == "rate"
+    _lockstep(env_det_rate)
+
+
+def _lockstep(c):
+    env = c.env
     n_rob = 2
     xi = np.array([[0.45, -0.15, 0.3], [-0.3, 0.2, -0.4]], np.float32)
     T = np.array([0.9, 1.8], np.float32)
@@ -167,7 +177,7 @@ def test_actor_observation_matches_mjx_env(env_det):
                             T1=jnp.asarray(np.resize(T, (k,))))
     # the reset frame was built with the sampled xi1: rebuild its command part with the env's own functions
     cc, dt = env.cfg.commands, env.dt
-    u = jax.vmap(lambda m: commands.command_obs(*commands.clocks(m, cc, dt)[:2], m.xi0, m.xi1, cc))(cmd)
+    u = jax.vmap(lambda m: commands.command_obs(*commands.clocks(m, cc, dt)[:2], m.xi0, m.xi1, m.T0, m.T1, cc))(cmd)
     state = state.replace(cmd=cmd, actor_hist=state.actor_hist.at[:, 0, :10].set(u))
     rng = np.random.default_rng(0)
     n_steps = 30
@@ -253,7 +263,8 @@ def test_fast_frame_equals_shared_builders():
         fpos = (d.xpos[feet] - d.xpos[b]) @ Rb - FEET_DEFAULT_POS_IN_BASE
         frpy = rpy_of_mat(np.einsum("ji,fjk->fik", Rb, d.xmat[feet].reshape(2, 3, 3)), np)
         phi, phi_g = ctrl.clocks()
-        u = command_math.command_obs(phi, phi_g, ctrl.clock.xi0, ctrl.clock.xi1, ctrl.cfg.commands, xp=np)
+        u = command_math.command_obs(phi, phi_g, ctrl.clock.xi0, ctrl.clock.xi1, ctrl.clock.T0, ctrl.clock.T1,
+                                     ctrl.cfg.commands, xp=np)
         rp = rpy_of_mat(quat_to_mat(quat, np), np)[:2]
         ref = obs_lib.build_frame(obs_lib.ACTOR_LAYOUT, dict(
             command=u, q=s.q - spec.default_qpos, dq=s.dq, action=ctrl.last_action, omega=s.gyro,
