@@ -11,11 +11,20 @@ stored in the inputs' dtype); `checkpoint_update` and `checkpoint_env_steps` bec
 checkpoint holds these weights) and `averaged_from` lists each input as `path@update sha256` (a
 soup can itself be an input). The output is validated as the .npz loader would and written
 atomically (`p2p_mjx.export.write_policy`, the exporter's own writer).
+
+Branches of one run (`--init_from` the same start with other training-only bindings: reward weights,
+the command sampler, the correction target) have configs that differ where the exported policy does
+not read them. `--allow-config-difference PATH ...` (dotted paths into `config_json`, e.g.
+`env.commands.edge_fraction`; a path also covers everything under it) lets those inputs be averaged:
+their `config_json` may differ at those paths and nowhere else (a key missing from one counts as a
+difference), and the soup keeps the first input's `config_json` and `config_hash`. The caller vouches
+that the paths are training-only; every array besides the config must still be equal.
 """
 from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import pathlib
 import sys
 
@@ -38,9 +47,34 @@ def _is_layer(key: str) -> bool:
     return key[:1] in "wb" and key[1:].isdigit()
 
 
-def average(arrays: list[dict], labels: list[str]) -> dict:
+CONFIG_KEYS = ("config_json", "config_hash")
+_MISSING = "<missing>"
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_differences(a_json: str, b_json: str) -> list[str]:
+    """The dotted paths at which two `config_json` strings differ (a key missing from one included)."""
+    a, b = _flat(json.loads(str(a_json))), _flat(json.loads(str(b_json)))
+    return sorted(k for k in set(a) | set(b) if a.get(k, _MISSING) != b.get(k, _MISSING))
+
+
+def _allowed(path: str, allow) -> bool:
+    return any(path == p or path.startswith(p + ".") for p in allow)
+
+
+def average(arrays: list[dict], labels: list[str], allow_config_difference=()) -> dict:
     """The soup of `arrays` (dicts of an export's keys; `labels` name them in errors and in
-    `averaged_from`); BadInput names the first disagreement."""
+    `averaged_from`); BadInput names the first disagreement. With `allow_config_difference` (dotted
+    paths), `config_json` may differ at those paths only, and the first input's config is kept."""
     if len(arrays) < 2:
         raise BadInput(f"expected at least two exports, got {len(arrays)}")
     first, lab0 = arrays[0], labels[0]
@@ -49,7 +83,15 @@ def average(arrays: list[dict], labels: list[str]) -> dict:
         if set(a) - {SOUP_KEY} != set(keys):
             extra = sorted((set(a) - {SOUP_KEY}) ^ set(keys))
             raise BadInput(f"{lab}: keys {extra} are in only one of it and {lab0}")
+        if allow_config_difference and "config_json" in keys:
+            diff = config_differences(first["config_json"], a["config_json"])
+            bad = [d for d in diff if not _allowed(d, allow_config_difference)]
+            if bad:
+                raise BadInput(f"{lab}: config_json differs from {lab0}'s at {bad}, outside "
+                               f"--allow-config-difference {list(allow_config_difference)}")
         for k in keys:
+            if allow_config_difference and k in CONFIG_KEYS:
+                continue  # checked above; the first input's config is kept
             x, y = np.asarray(first[k]), np.asarray(a[k])
             if x.shape != y.shape or x.dtype != y.dtype:
                 raise BadInput(f"{lab}: {k} is {y.dtype}{list(y.shape)}, {lab0} has {x.dtype}{list(x.shape)}")
@@ -81,12 +123,15 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("inputs", nargs="+", help="exported policies (.npz), two or more")
     p.add_argument("--out", required=True, help="the averaged policy (.npz)")
+    p.add_argument("--allow-config-difference", nargs="+", default=(), metavar="PATH",
+                   help="dotted config_json paths (training-only) at which the inputs' configs may differ; "
+                        "the soup keeps the first input's config")
     args = p.parse_args(argv)
     from p2p_mjx.export import write_policy
     try:
         loaded = [_load(path) for path in args.inputs]
         arrays, labels = [a for a, _ in loaded], [lab for _, lab in loaded]
-        soup = average(arrays, args.inputs)
+        soup = average(arrays, args.inputs, tuple(args.allow_config_difference))
         soup[SOUP_KEY] = np.asarray(labels, dtype=np.str_)  # with each input's update and hash
         write_policy(soup, args.out, source=f"the mean of {', '.join(args.inputs)}")
     except (OSError, ValueError) as e:

@@ -901,6 +901,44 @@ def test_average_exports_means_the_layers_and_refuses_another_normalizer(tmp_pat
     assert "at least two" in capsys.readouterr().err and not bad.exists()
 
 
+def test_average_exports_allows_named_config_differences_only(tmp_path, capsys):
+    """Branches whose configs differ at training-only paths average only where every difference is
+    named by --allow-config-difference (a missing key counts); the soup keeps the first's config."""
+    mod = _load("average_exports")
+    shipped = EXPERIMENTS / "policies" / "azureloong_p2p.npz"
+    with np.load(shipped, allow_pickle=False) as z:
+        a = {k: z[k] for k in z.files}
+    cfg = json.loads(str(a["config_json"]))
+    cfg_b = json.loads(str(a["config_json"]))
+    cfg_b["env"]["commands"]["edge_fraction"] = 0.5  # absent from the shipped config: a missing key
+    cfg_b["env"]["commands"]["correction_target"] = "time_to_go"
+    b = dict(a, w0=a["w0"] + np.float32(1.0), config_json=np.str_(json.dumps(cfg_b)), config_hash=np.str_("0" * 16))
+    pa, pb, out = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "soup.npz"
+    np.savez(pa, **a)
+    np.savez(pb, **b)
+    assert mod.main([str(pa), str(pb), "--out", str(out)]) == 1  # the default: one config only
+    assert "config_hash differs" in capsys.readouterr().err and not out.exists()
+    assert mod.main([str(pa), str(pb), "--out", str(out), "--allow-config-difference",
+                     "env.commands.edge_fraction"]) == 1
+    err = capsys.readouterr().err
+    assert "['env.commands.correction_target']" in err and str(pb) in err and not out.exists()
+    assert mod.main([str(pa), str(pb), "--out", str(out), "--allow-config-difference",
+                     "env.commands.edge_fraction", "env.commands.correction_target"]) == 0
+    with np.load(out, allow_pickle=False) as z:
+        np.testing.assert_allclose(z["w0"], a["w0"] + 0.5, atol=1e-6)
+        assert json.loads(str(z["config_json"])) == cfg and str(z["config_hash"]) == str(a["config_hash"])
+    # a prefix covers the paths under it; a difference in what the policy reads is still refused
+    cfg_c = json.loads(str(a["config_json"]))
+    cfg_c["env"]["pd_target_lowpass"] = 0.5
+    pc = tmp_path / "c.npz"
+    np.savez(pc, **dict(b, config_json=np.str_(json.dumps(cfg_c))))
+    out.unlink()
+    assert mod.main([str(pa), str(pb), "--out", str(out), "--allow-config-difference", "env.commands"]) == 0
+    assert mod.main([str(pa), str(pc), "--out", str(tmp_path / "c_soup.npz"), "--allow-config-difference",
+                     "env.commands"]) == 1
+    assert "['env.pd_target_lowpass']" in capsys.readouterr().err and not (tmp_path / "c_soup.npz").exists()
+
+
 def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, capsys):
     """A group whose error is half of every command (err = -0.5 xi: gains 0.5) loses all of it once the
     gain is removed; a group with a constant offset (0.1 m in x, 0.05 rad) and one fallen robot loses
