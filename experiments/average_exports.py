@@ -16,9 +16,11 @@ Branches of one run (`--init_from` the same start with other training-only bindi
 the command sampler, the correction target) have configs that differ where the exported policy does
 not read them. `--allow-config-difference PATH ...` (dotted paths into `config_json`, e.g.
 `env.commands.edge_fraction`; a path also covers everything under it) lets those inputs be averaged:
-their `config_json` may differ at those paths and nowhere else (a key missing from one counts as a
-difference), and the soup keeps the first input's `config_json` and `config_hash`. The caller vouches
-that the paths are training-only; every array besides the config must still be equal.
+their `config_json` may differ at those paths and nowhere else (a field an older export lacks reads
+as its default), and the soup keeps the first input's `config_json` and `config_hash`. The caller vouches
+that the paths are training-only; every array besides the config must still be equal, and a difference
+in how the actor's command input is built (`READ_BY_POLICY`, which no array of the export holds) is
+refused even where a path names it: such policies read the same inputs as different quantities.
 """
 from __future__ import annotations
 
@@ -48,6 +50,9 @@ def _is_layer(key: str) -> bool:
 
 
 CONFIG_KEYS = ("config_json", "config_hash")
+# config fields the deploy controller reads to build the actor's input that no array of the export
+# holds (obs scales, gains, filters and the gait period are arrays, compared above)
+READ_BY_POLICY = ("env.commands.observed_command", "env.commands.rate_obs_period")
 _MISSING = "<missing>"
 
 
@@ -61,9 +66,21 @@ def _flat(d, prefix=""):
     return out
 
 
+def _normalized(config_json: str) -> dict:
+    """config_json with its "env" and "ppo" parts rebuilt as this version's configs, so a field an older
+    export lacks reads as its default, as the deploy controller reads it (p2p_mjx.deploy.policy_env_config)."""
+    from p2p_mjx.config import EnvConfig, PPOConfig, from_dict, to_dict
+    d = json.loads(str(config_json))
+    for key, cls in (("env", EnvConfig), ("ppo", PPOConfig)):
+        if isinstance(d.get(key), dict):
+            d[key] = json.loads(json.dumps(to_dict(from_dict(cls, d[key])), default=str))
+    return d
+
+
 def config_differences(a_json: str, b_json: str) -> list[str]:
-    """The dotted paths at which two `config_json` strings differ (a key missing from one included)."""
-    a, b = _flat(json.loads(str(a_json))), _flat(json.loads(str(b_json)))
+    """The dotted paths at which two `config_json` strings differ, fields missing from one read as
+    their defaults (a key no config class knows, missing from one, is a difference)."""
+    a, b = _flat(_normalized(a_json)), _flat(_normalized(b_json))
     return sorted(k for k in set(a) | set(b) if a.get(k, _MISSING) != b.get(k, _MISSING))
 
 
@@ -85,6 +102,10 @@ def average(arrays: list[dict], labels: list[str], allow_config_difference=()) -
             raise BadInput(f"{lab}: keys {extra} are in only one of it and {lab0}")
         if allow_config_difference and "config_json" in keys:
             diff = config_differences(first["config_json"], a["config_json"])
+            read = [d for d in diff if d in READ_BY_POLICY]
+            if read:
+                raise BadInput(f"{lab}: config_json differs from {lab0}'s at {read}, which the exported policy "
+                               "reads; such exports cannot be averaged")
             bad = [d for d in diff if not _allowed(d, allow_config_difference)]
             if bad:
                 raise BadInput(f"{lab}: config_json differs from {lab0}'s at {bad}, outside "

@@ -12,7 +12,8 @@ controller sees only joint encoders and the IMU; it never needs base position or
 
 - The actor frame (observations.ACTOR_LAYOUT) is u | q - q0 | 0.05 dq | previous action |
   0.2 omega | roll, pitch | foot positions | foot angles. Its command part u needs the clocks
-  (phi, phi_g) and xi0, xi1 only, so the §4 processed targets (p_hat, v_des, ... which need the base
+  (phi, phi_g) and xi0, xi1 only (and their durations T0, T1 under CommandConfig.observed_command
+  "rate"), so the §4 processed targets (p_hat, v_des, ... which need the base
   position) and the period start pose are critic/reward quantities and are not computed here.
 - The clocks are the integer step counters of p2p_mjx.commands (shift when k_timer >=
   steps_of(T0, dt), the movement clock frozen while standing, first_leg from the incoming py0);

@@ -39,7 +39,8 @@ def test_demo_walks_on_the_default_policy(tmp_path, capsys):
     rc = cli.main(["demo", "--out", str(tmp_path), "--no-plot"])
     out = json.loads((tmp_path / "sim2sim.json").read_text())["summary"]
     assert rc == 0 and not out["fell"] and out["moves_scored"] == 7
-    # measured 2026-12-25 (CPU, the soup of low_mu4v 2732 and 3642): x 0.044 m, y 0.034 m, heading 0.040 rad, position 0.061 m
+    # measured 2026-12-25 (CPU, the soup of the policy before it and edge50 686): x 0.045 m, y 0.036 m, heading 0.047 rad,
+    # position 0.063 m
     assert out["mean_position_error"] < 0.10
     assert out["mean_abs_error"]["heading"] < 0.10
     assert "mean |error| over 7 moves" in capsys.readouterr().out
@@ -60,8 +61,8 @@ def test_heldout_moves_one_per_duration_within_bounds(policy):
     assert [c["name"] for c in moves] == picked and not res["summary"]["fell"]
     pos = np.array([c["position_error"] for c in moves])
     head = np.array([abs(c["heading_error"]) for c in moves])
-    # measured 2026-12-25 (this subset, CPU, the soup of low_mu4v 2732 and 3642): position 0.095 / 0.202 /
-    # 0.316 / 0.030 m (mean 0.161), heading 0.038 / 0.032 / 0.032 / 0.060 rad (mean 0.041); in the whole
-    # 20-move script 0.120 m / 0.065 rad
-    assert pos.mean() < 0.23 and pos.max() < 0.36
-    assert head.mean() < 0.08 and head.max() < 0.14
+    # measured 2026-12-25 (this subset, CPU, the soup of the policy before it and edge50 686): position
+    # 0.066 / 0.230 / 0.259 / 0.053 m (mean 0.152), heading 0.024 / 0.033 / 0.050 / 0.014 rad (mean
+    # 0.030); in the whole 20-move script 0.106 m / 0.066 rad
+    assert pos.mean() < 0.22 and pos.max() < 0.33
+    assert head.mean() < 0.07 and head.max() < 0.12

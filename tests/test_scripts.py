@@ -910,7 +910,7 @@ def test_average_exports_allows_named_config_differences_only(tmp_path, capsys):
         a = {k: z[k] for k in z.files}
     cfg = json.loads(str(a["config_json"]))
     cfg_b = json.loads(str(a["config_json"]))
-    cfg_b["env"]["commands"]["edge_fraction"] = 0.5  # absent from the shipped config: a missing key
+    cfg_b["env"]["commands"]["edge_fraction"] = 0.5  # absent from the shipped config: read as its default 0
     cfg_b["env"]["commands"]["correction_target"] = "time_to_go"
     b = dict(a, w0=a["w0"] + np.float32(1.0), config_json=np.str_(json.dumps(cfg_b)), config_hash=np.str_("0" * 16))
     pa, pb, out = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "soup.npz"
@@ -937,6 +937,22 @@ def test_average_exports_allows_named_config_differences_only(tmp_path, capsys):
     assert mod.main([str(pa), str(pc), "--out", str(tmp_path / "c_soup.npz"), "--allow-config-difference",
                      "env.commands"]) == 1
     assert "['env.pd_target_lowpass']" in capsys.readouterr().err and not (tmp_path / "c_soup.npz").exists()
+    # a field missing from one config reads as its default: the default value there is no difference
+    cfg_d = json.loads(str(a["config_json"]))
+    cfg_d["env"]["commands"]["observed_command"] = "displacement"
+    pdd = tmp_path / "d.npz"
+    np.savez(pdd, **dict(a, config_json=np.str_(json.dumps(cfg_d)), config_hash=np.str_("1" * 16)))
+    assert mod.main([str(pa), str(pdd), "--out", str(tmp_path / "d_soup.npz"), "--allow-config-difference",
+                     "env.commands.edge_fraction"]) == 0
+    # a policy that reads u as rates never averages with one that reads displacements, even if named
+    cfg_r = json.loads(str(a["config_json"]))
+    cfg_r["env"]["commands"]["observed_command"] = "rate"
+    pr = tmp_path / "r.npz"
+    np.savez(pr, **dict(b, config_json=np.str_(json.dumps(cfg_r))))
+    assert mod.main([str(pa), str(pr), "--out", str(tmp_path / "r_soup.npz"), "--allow-config-difference",
+                     "env.commands"]) == 1
+    err = capsys.readouterr().err
+    assert "observed_command" in err and "reads" in err and not (tmp_path / "r_soup.npz").exists()
 
 
 def test_error_split_separates_the_commands_share_from_the_scatter(tmp_path, capsys):
