@@ -73,6 +73,7 @@ def _normalized(config_json: str) -> dict:
     d = json.loads(str(config_json))
     for key, cls in (("env", EnvConfig), ("ppo", PPOConfig)):
         if isinstance(d.get(key), dict):
+            # through JSON again so tuples compare equal to the lists an export's JSON holds
             d[key] = json.loads(json.dumps(to_dict(from_dict(cls, d[key])), default=str))
     return d
 

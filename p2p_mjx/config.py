@@ -108,12 +108,9 @@ class CommandConfig(_Validated):
     # error is"). Training only: the protocols draw their moves uniformly whatever this is.
     edge_fraction: float = 0.0
     # What u carries of the two commands (REFERENCE.md §2): "displacement" (the paper) s * xi0, s * xi1;
-    # "rate" (not in the paper) s * xi * rate_obs_period / T, the command's mean rate over its own
-    # period (xi0 over T_c, xi1 over T_c'), in units of rate_obs_period so its values stay in the
-    # displacements' range. Under "displacement" the actor learns T_c only from how fast the clock
-    # turns in its 15-frame history, and the default policy's turns follow T_c weakly (mean rate as
-    # T^-0.3..0.5; docs/BENCHMARKS.md, "Does the policy's response follow the commanded duration?");
-    # a policy that holds the observed rate until the clock wraps lands on the displacement.
+    # "rate" (not in the paper) s * xi * rate_obs_period / T, each command's mean rate over its own
+    # period, in units of rate_obs_period so the values stay in the displacements' range; the actor then
+    # need not infer T_c from the clock's speed (why: docs/METHOD.md).
     observed_command: str = "displacement"
     rate_obs_period: float = 1.8  # s
 
